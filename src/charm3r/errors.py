@@ -1,0 +1,34 @@
+"""One exception family for the whole toolkit.
+
+Every error raised on bad user input subclasses :class:`Charm3rError`, which is a
+``ValueError``, so callers can catch either.
+"""
+
+from __future__ import annotations
+
+
+class Charm3rError(ValueError):
+    """Base class of every error charm3r raises on bad input."""
+
+
+class GeometryError(Charm3rError):
+    """Invalid camera, box or pixel input (non-positive focal length, z <= 0, bad shape)."""
+
+
+class DataFormatError(Charm3rError):
+    """A malformed file. The message names the file and, where known, the line."""
+
+    def __init__(self, message: str, *, path: object = None, line: int | None = None):
+        where = ""
+        if path is not None:
+            where = f"{path}"
+            if line is not None:
+                where += f":{line}"
+            where += ": "
+        super().__init__(where + message)
+        self.path = path
+        self.line = line
+
+
+class ConfigError(Charm3rError):
+    """An unknown, mistyped or out-of-range configuration key or command-line argument."""

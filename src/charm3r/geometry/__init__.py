@@ -1,0 +1,42 @@
+"""Camera geometry: projection, 3D boxes, ground depth. Knows nothing of torch modules.
+
+Every function takes numpy arrays or torch tensors (see :mod:`._backend`).
+"""
+
+from .boxes import (
+    BOX_EDGES,
+    alpha_from_rotation_y,
+    box2d_of_corners,
+    box3d_center,
+    box3d_corners,
+    heading_bin,
+    heading_from_bin,
+    rotation_y_from_alpha,
+)
+from .camera import (
+    Camera,
+    affine_intrinsics,
+    backproject,
+    check_intrinsics,
+    height_from_gd_to_cam,
+    pitch_rotation,
+    project_points,
+)
+from .ground import (
+    ground_depth_lemma1,
+    ground_depth_lemma2,
+    ground_depth_pitch,
+    pixel_shift_for_height_change,
+)
+from ._backend import wrap_angle
+
+INCH_M = 0.0254
+PAPER_DH_INCHES = (-27, -24, -18, -12, -6, 0, 6, 12, 18, 24, 30)
+
+
+def dh_inches_to_m(dh_inches: float) -> float:
+    """Height change in metres of a change named in inches (``dH = N * 0.0254``)."""
+    return dh_inches * INCH_M
+
+
+__all__ = [name for name in dir() if not name.startswith("_")]

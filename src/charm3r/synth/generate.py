@@ -1,0 +1,228 @@
+"""``charm3r generate``: the rendered multi-height dataset.
+
+Work is split into units, one per scene; a unit renders its scene at every height of its split
+with the identical object layout and writes, per height, ``image/NNNNNN.png``, ``calib/NNNNNN.txt``
+and (last) ``label/NNNNNN.txt``, each atomically. A unit is done when all its label files exist,
+so a killed run started again redoes only unfinished scenes. Every scene's randomness comes from
+``SeedSequence(seed, spawn_key=(split, scene))``: the output is the same, byte for byte, whatever
+the number of workers or shards.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from .._io import atomic_save_image, atomic_write_json, atomic_write_text
+from ..data.datasets import multi_height_dir
+from ..data.kitti import calib_from_camera, write_calib, write_label
+from ..errors import ConfigError
+from ..geometry import PAPER_DH_INCHES, Camera, dh_inches_to_m
+from .presets import PRESETS, RenderPreset
+
+SPLIT_CODES = {"train": 0, "val": 1}
+SPLIT_STYLES = {"train": "train", "val": "val"}
+
+
+def parse_heights(text: str) -> list[int]:
+    """``"all"`` (the paper's 11) or comma-separated inches such as ``"-27,0,30"``."""
+    text = str(text).strip()
+    if text == "all":
+        return list(PAPER_DH_INCHES)
+    try:
+        heights = [int(t) for t in text.split(",") if t.strip()]
+    except ValueError:
+        raise ConfigError(f"heights must be 'all' or comma-separated integers (inches), got {text!r}") from None
+    if not heights:
+        raise ConfigError("no heights given")
+    return sorted(set(heights))
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``"i/n"`` with 0 <= i < n."""
+    try:
+        i, n = (int(t) for t in str(text).split("/"))
+    except ValueError:
+        raise ConfigError(f"--shard must look like i/n, got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ConfigError(f"--shard i/n needs 0 <= i < n, got {text!r}")
+    return i, n
+
+
+@dataclass(frozen=True)
+class GenerateConfig:
+    """Everything that determines the dataset's content (saved as ``generate.json``)."""
+
+    preset: str = "cpu"
+    train_scenes: int = 20
+    val_scenes: int = 10
+    train_heights: tuple = (0,)
+    val_heights: tuple = tuple(PAPER_DH_INCHES)
+    seed: int = 0
+    pitch_jitter_deg: float = 0.0
+    shadows: bool = True
+
+    def __post_init__(self):
+        if self.preset not in PRESETS:
+            raise ConfigError(f"unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
+        for name in ("train_scenes", "val_scenes"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0")
+        if not 0 <= self.pitch_jitter_deg < 20:
+            raise ConfigError(f"pitch_jitter_deg must be in [0, 20), got {self.pitch_jitter_deg}")
+        base = PRESETS[self.preset].base_height_m
+        for h in (*self.train_heights, *self.val_heights):
+            if base + dh_inches_to_m(h) <= 0.1:
+                raise ConfigError(f"height change {h} inches puts the camera below 10 cm")
+
+    def heights(self, split: str) -> tuple:
+        return self.train_heights if split == "train" else self.val_heights
+
+    def scenes(self, split: str) -> int:
+        return self.train_scenes if split == "train" else self.val_scenes
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["train_heights"], d["val_heights"] = list(self.train_heights), list(self.val_heights)
+        return d
+
+
+def frame_id(scene_index: int) -> str:
+    return f"{scene_index:06d}"
+
+
+def scene_seed(cfg: GenerateConfig, split: str, scene_index: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence(cfg.seed, spawn_key=(SPLIT_CODES[split], scene_index))
+
+
+def unit_done(root: Path, cfg: GenerateConfig, split: str, scene_index: int) -> bool:
+    fid = frame_id(scene_index)
+    return all((multi_height_dir(root, split, h) / "label" / f"{fid}.txt").is_file()
+               for h in cfg.heights(split))
+
+
+def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, renderer) -> int:
+    """Render one scene at all its split's heights; returns the number of labels written."""
+    from .scene import build_scene
+
+    preset = PRESETS[cfg.preset]
+    scene = build_scene(SPLIT_STYLES[split], scene_seed(cfg, split, scene_index),
+                        pitch_jitter_deg=cfg.pitch_jitter_deg)
+    renderer.load(scene)
+    fid = frame_id(scene_index)
+    n = 0
+    for dh in cfg.heights(split):
+        camera = Camera.level(preset.K, preset.base_height_m + dh_inches_to_m(dh), scene.pitch_rad)
+        frame = renderer.render(camera)
+        d = multi_height_dir(root, split, dh)
+        atomic_save_image(d / "image" / f"{fid}.png", frame.image)
+        write_calib(d / "calib" / f"{fid}.txt", calib_from_camera(camera))
+        write_label(d / "label" / f"{fid}.txt", frame.objects)  # last: marks the frame complete
+        n += len(frame.objects)
+    return n
+
+
+_WORKER = {}
+
+
+def _worker_init(width, height, shadows):
+    from .render import Renderer
+
+    _WORKER["renderer"] = Renderer(width, height, shadows=shadows)
+
+
+def _worker_run(args):
+    root, cfg, split, idx = args
+    return render_unit(root, cfg, split, idx, _WORKER["renderer"])
+
+
+def _check_recipe(root: Path, cfg: GenerateConfig) -> None:
+    recipe = root / "generate.json"
+    if recipe.is_file():
+        old = json.loads(recipe.read_text())
+        new = cfg.to_json()
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if diff:
+            raise ConfigError(
+                f"{recipe}: the folder was generated with different settings ({', '.join(diff)}: "
+                f"{', '.join(f'{old.get(k)} != {new.get(k)}' for k in diff)}); use another --out")
+    else:
+        atomic_write_json(recipe, cfg.to_json())
+
+
+def write_image_sets(root: Path, cfg: GenerateConfig) -> None:
+    for split in ("train", "val"):
+        ids = "".join(frame_id(i) + "\n" for i in range(cfg.scenes(split)))
+        atomic_write_text(root / "ImageSets" / f"{split}.txt", ids)
+
+
+def write_manifest(root: Path, cfg: GenerateConfig) -> dict:
+    """``dataset.json``: preset, seed, heights, per-split counts, version. Written once all is done."""
+    from ..data.kitti import read_label
+
+    preset: RenderPreset = PRESETS[cfg.preset]
+    counts = {}
+    for split in ("train", "val"):
+        per_class: dict[str, int] = {}
+        for dh in cfg.heights(split) if cfg.scenes(split) else ():
+            for i in range(cfg.scenes(split)):
+                for o in read_label(multi_height_dir(root, split, dh) / "label" / f"{frame_id(i)}.txt"):
+                    key = f"{o.cls}@{dh}"
+                    per_class[key] = per_class.get(key, 0) + 1
+        counts[split] = {"scenes": cfg.scenes(split), "frames": cfg.scenes(split) * len(cfg.heights(split)),
+                         "objects": per_class}
+    manifest = {"format": "charm3r-multi-height", "version": __version__, "preset": asdict(preset),
+                "seed": cfg.seed, "train_heights": list(cfg.train_heights),
+                "val_heights": list(cfg.val_heights), "pitch_jitter_deg": cfg.pitch_jitter_deg,
+                "inch_m": 0.0254, "counts": counts}
+    atomic_write_json(root / "dataset.json", manifest)
+    return manifest
+
+
+def generate(out, cfg: GenerateConfig, *, workers: int = 1, shard: tuple[int, int] = (0, 1),
+             progress: bool = True) -> dict | None:
+    """Render the dataset into ``out``; resumable. Returns the manifest once every shard is done."""
+    from tqdm import tqdm
+
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    _check_recipe(root, cfg)
+    write_image_sets(root, cfg)
+    i_shard, n_shard = shard
+    units = [(s, i) for s in ("train", "val") for i in range(cfg.scenes(s))]
+    mine = [u for k, u in enumerate(units) if k % n_shard == i_shard]
+    todo = [u for u in mine if not unit_done(root, cfg, *u)]
+    preset = PRESETS[cfg.preset]
+    bar = tqdm(total=len(mine), initial=len(mine) - len(todo), desc="render scenes", unit="scene",
+               disable=not progress)
+    try:
+        if workers <= 1 or len(todo) <= 1:
+            from .render import Renderer
+
+            with Renderer(preset.width, preset.height, shadows=cfg.shadows) as r:
+                for split, idx in todo:
+                    render_unit(root, cfg, split, idx, r)
+                    bar.update()
+        else:
+            ctx = mp.get_context("fork")
+            with ctx.Pool(min(workers, len(todo)), initializer=_worker_init,
+                          initargs=(preset.width, preset.height, cfg.shadows)) as pool:
+                for _ in pool.imap_unordered(_worker_run, [(root, cfg, s, i) for s, i in todo]):
+                    bar.update()
+    finally:
+        bar.close()
+    if all(unit_done(root, cfg, *u) for u in units):
+        return write_manifest(root, cfg)
+    return None
+
+
+def estimate_frames(cfg: GenerateConfig) -> int:
+    return sum(cfg.scenes(s) * len(cfg.heights(s)) for s in ("train", "val"))
+
+
+__all__ = ["GenerateConfig", "generate", "parse_heights", "parse_shard", "estimate_frames"]
