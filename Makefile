@@ -18,7 +18,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/charm3r generate --out $(DEMO_DIR) --train-scenes 40 --val-scenes 10 \
 		--train-heights 0 --val-heights all --workers 2 --seed 0
-	$(BIN)/python -m charm3r.demo $(DEMO_DIR) --out runs/demo
+	mkdir -p runs/demo
+	for h in -27 0 30; do $(BIN)/charm3r show $(DEMO_DIR) --split val --height $$h --index 0 \
+		--out runs/demo/show_val0_h$$h.png; done
+	@echo "demo pictures: runs/demo/show_val0_h{-27,0,30}.png"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -191,6 +191,8 @@ def generate(out, cfg: GenerateConfig, *, workers: int = 1, shard: tuple[int, in
 
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
+    for stray in root.rglob(".tmp-*"):  # half-written files of a killed run
+        stray.unlink()
     _check_recipe(root, cfg)
     write_image_sets(root, cfg)
     i_shard, n_shard = shard

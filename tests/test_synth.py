@@ -1,0 +1,186 @@
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from charm3r.data import MultiHeightDataset, read_label
+from charm3r.geometry import Camera, dh_inches_to_m
+from charm3r.synth import GenerateConfig, generate
+from charm3r.synth.generate import scene_seed
+from charm3r.synth.presets import PRESETS
+from charm3r.synth.render import Renderer, occlusion_level
+from charm3r.synth.scene import build_scene
+
+PRESET = PRESETS["cpu"]
+
+
+def tree_digest(root: Path) -> dict[str, str]:
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_occlusion_levels():
+    assert [occlusion_level(f) for f in (1.0, 0.8, 0.79, 0.5, 0.49, 0.1, 0.09)] == [0, 0, 1, 1, 2, 2, None]
+
+
+def test_every_label_sits_on_the_ground(small_dataset):
+    root, cfg = small_dataset
+    n = 0
+    for split in ("train", "val"):
+        for dh in cfg.heights(split):
+            for s in MultiHeightDataset(root, split=split, dh_inches=dh):
+                H = PRESET.base_height_m + dh_inches_to_m(dh)
+                assert s.cam_height_m == pytest.approx(H, abs=1e-9)
+                for o in s.objects:
+                    assert abs(o.location[1] - H) <= 1e-3
+                    assert o.location[2] >= 2.0
+                    n += 1
+    assert n > 100
+
+
+def test_heights_share_the_layout(small_dataset):
+    root, cfg = small_dataset
+    base = {s.frame_id: s.objects for s in MultiHeightDataset(root, split="val", dh_inches=0)}
+    matched = 0
+    for dh in cfg.val_heights:
+        for s in MultiHeightDataset(root, split="val", dh_inches=dh):
+            ref = base[s.frame_id]
+            for o in s.objects:
+                same = [r for r in ref if r.cls == o.cls and np.allclose(r.location[[0, 2]], o.location[[0, 2]], atol=1e-9)]
+                if not same:
+                    continue  # visible at this height only
+                r = same[0]
+                np.testing.assert_array_equal(r.dims_hwl, o.dims_hwl)
+                assert r.rotation_y == o.rotation_y
+                assert o.location[1] - r.location[1] == pytest.approx(dh_inches_to_m(dh), abs=1e-9)
+                matched += 1
+    assert matched > 50
+
+
+def test_segmentation_pixels_lie_inside_2d_boxes():
+    with Renderer(PRESET.width, PRESET.height) as r:
+        for i in range(3):
+            scene = build_scene("val", np.random.SeedSequence(100 + i))
+            r.load(scene)
+            for dh in (-27, 30):
+                frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m + dh_inches_to_m(dh)))
+                assert frame.objects
+                for o, body in zip(frame.objects, frame.body_ids):
+                    ys, xs = np.nonzero(frame.segmentation == body)
+                    x1, y1, x2, y2 = o.box2d
+                    # rasterisation decides pixel coverage to within half a pixel
+                    assert xs.min() >= x1 - 1 and xs.max() <= x2 + 1, o.to_line()
+                    assert ys.min() >= y1 - 1 and ys.max() <= y2 + 1, o.to_line()
+
+
+_FRESH = """
+import sys, numpy as np
+from charm3r.synth.render import Renderer
+from charm3r.synth.scene import build_scene
+from charm3r.synth.presets import PRESETS
+from charm3r.geometry import Camera
+p = PRESETS["cpu"]
+r = Renderer(p.width, p.height)
+r.load(build_scene("val", np.random.SeedSequence(int(sys.argv[1]))))
+f = r.render(Camera.level(p.K, p.base_height_m))
+np.save(sys.argv[2], f.image)
+open(sys.argv[3], "w").write("".join(o.to_line() + "\\n" for o in f.objects))
+"""
+
+
+def test_a_scene_leaves_nothing_behind(tmp_path):
+    with Renderer(PRESET.width, PRESET.height) as r:
+        for seed in (1, 2, 3):  # earlier scenes, full of cars
+            r.load(build_scene("train", np.random.SeedSequence(seed)))
+            r.render(Camera.level(PRESET.K, PRESET.base_height_m))
+        r.load(build_scene("val", np.random.SeedSequence(42)))
+        frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m))
+    subprocess.run([sys.executable, "-c", _FRESH, "42", tmp_path / "img.npy", tmp_path / "lab.txt"], check=True)
+    np.testing.assert_array_equal(frame.image, np.load(tmp_path / "img.npy"))
+    assert "".join(o.to_line() + "\n" for o in frame.objects) == (tmp_path / "lab.txt").read_text()
+
+
+def test_same_seed_same_bytes_whatever_workers_or_shards(tmp_path, small_dataset):
+    root, cfg = small_dataset
+    generate(tmp_path / "w2", cfg, workers=2, progress=False)
+    assert tree_digest(tmp_path / "w2") == tree_digest(root)
+    for i in range(2):
+        out = generate(tmp_path / "sh", cfg, workers=1, shard=(i, 2), progress=False)
+        assert (out is None) == (i == 0)
+    assert tree_digest(tmp_path / "sh") == tree_digest(root)
+
+
+def test_different_settings_in_the_same_folder_are_refused(tmp_path):
+    from charm3r.errors import ConfigError
+
+    cfg = GenerateConfig(train_scenes=1, val_scenes=0)
+    generate(tmp_path, cfg, progress=False)
+    with pytest.raises(ConfigError, match="seed: 0 != 1"):
+        generate(tmp_path, GenerateConfig(train_scenes=1, val_scenes=0, seed=1), progress=False)
+
+
+def _generate_cmd(out):
+    exe = Path(sys.executable).with_name("charm3r")
+    return [str(exe), "generate", "--out", str(out), "--train-scenes", "6", "--val-scenes", "2",
+            "--val-heights=-27,0,30", "--seed", "3", "--quiet"]
+
+
+def test_killed_generate_resumes_to_identical_files(tmp_path):
+    full, killed = tmp_path / "full", tmp_path / "killed"
+    subprocess.run(_generate_cmd(full), check=True)
+    proc = subprocess.Popen(_generate_cmd(killed))
+    labels = killed / "height0" / "training" / "label"
+    deadline = time.time() + 60
+    while time.time() < deadline and len(list(labels.glob("*.txt")) if labels.is_dir() else []) < 2:
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "dataset.json").exists(), "the run finished before it was killed"
+    subprocess.run(_generate_cmd(killed), check=True)
+    assert tree_digest(killed) == tree_digest(full)
+
+
+@pytest.mark.slow
+def test_generate_cli_layout_and_read_back(tmp_path):
+    out = tmp_path / "D"
+    exe = Path(sys.executable).with_name("charm3r")
+    subprocess.run([str(exe), "generate", "--train-scenes", "20", "--val-scenes", "10", "--val-heights", "all",
+                    "--out", str(out), "--workers", "2", "--quiet"], check=True)
+    import json
+
+    manifest = json.loads((out / "dataset.json").read_text())
+    assert manifest["preset"]["name"] == "cpu" and manifest["val_heights"] == [-27, -24, -18, -12, -6, 0, 6, 12, 18, 24, 30]
+    assert (out / "ImageSets" / "train.txt").read_text().split() == [f"{i:06d}" for i in range(20)]
+    assert (out / "ImageSets" / "val.txt").read_text().split() == [f"{i:06d}" for i in range(10)]
+    assert sorted(p.name for p in out.iterdir() if p.name.startswith("height")) == sorted(
+        f"height{h}" for h in manifest["val_heights"])
+    assert not (out / "height30" / "training").exists()
+    for h in manifest["val_heights"]:
+        d = out / f"height{h}" / "validation"
+        for sub, suffix in (("image", ".png"), ("calib", ".txt"), ("label", ".txt")):
+            assert sorted(p.name for p in (d / sub).iterdir()) == [f"{i:06d}{suffix}" for i in range(10)]
+    assert not list(out.rglob(".tmp-*"))
+    # the dataset class reads back exactly the objects the renderer produced
+    cfg = GenerateConfig(train_scenes=20, val_scenes=10)
+    with Renderer(PRESET.width, PRESET.height) as r:
+        for idx in (0, 7):
+            r.load(build_scene("val", scene_seed(cfg, "val", idx)))
+            for dh in (-27, 30):
+                frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m + dh_inches_to_m(dh)))
+                s = MultiHeightDataset(out, split="val", dh_inches=dh)[idx]
+                assert [o.cls for o in s.objects] == [o.cls for o in frame.objects]
+                for a, b in zip(s.objects, frame.objects):
+                    np.testing.assert_allclose(a.location, b.location, atol=5e-5)
+                    np.testing.assert_allclose(a.dims_hwl, b.dims_hwl, atol=5e-5)
+                    np.testing.assert_allclose(a.box2d, b.box2d, atol=5e-3)
+                    assert a.occluded == b.occluded
+                np.testing.assert_array_equal(s.image, frame.image)
+    total = sum(manifest["counts"]["val"]["objects"].values())
+    assert total == sum(len(s.objects) for h in manifest["val_heights"]
+                        for s in MultiHeightDataset(out, split="val", dh_inches=h))
