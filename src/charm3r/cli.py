@@ -42,6 +42,22 @@ def _cmd_show(args) -> int:
     return 0
 
 
+def _cmd_evaluate(args) -> int:
+    from ._io import atomic_write_json
+    from .eval import evaluate, format_table
+    from .eval.io import load_label_dirs
+
+    ids, gt, pred, missing = load_label_dirs(args.gt, args.pred, split_file=args.split)
+    doc = evaluate(gt, pred, metric=args.metric, iou=args.iou)
+    doc["frames"] = len(ids)
+    doc["frames_without_predictions"] = missing
+    print(format_table(doc))
+    print(f"{len(ids)} frames; {missing} without a prediction file (counted as no detections)")
+    if args.json:
+        atomic_write_json(args.json, doc)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="charm3r", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -70,6 +86,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--split", default="val", choices=["train", "val"])
     s.add_argument("--out", required=True)
     s.set_defaults(func=_cmd_show)
+
+    e = sub.add_parser("evaluate", help="KITTI AP (devkit rules) and MDE of a prediction folder")
+    e.add_argument("--gt", required=True, help="ground-truth label folder")
+    e.add_argument("--pred", required=True, help="prediction folder (16-field KITTI lines)")
+    e.add_argument("--split", default=None, help="file of frame ids (default: every GT file)")
+    e.add_argument("--metric", default="ap40", choices=["ap40", "ap11"])
+    e.add_argument("--iou", default="strict", choices=["strict", "loose"])
+    e.add_argument("--json", default=None, help="also write the numbers here")
+    e.set_defaults(func=_cmd_evaluate)
     return p
 
 

@@ -54,6 +54,7 @@ def _pair_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         t = (diff[..., 0] * db[..., 1] - diff[..., 1] * db[..., 0]) / den
         u = (diff[..., 0] * da[..., 1] - diff[..., 1] * da[..., 0]) / den
     ok_x = (np.abs(den) > 1e-12) & (t >= -_EPS) & (t <= 1 + _EPS) & (u >= -_EPS) & (u <= 1 + _EPS)
+    t = np.where(ok_x, t, 0.0)
     cross_pts = a0[:, :, None, :] + t[..., None] * da  # (P, 4, 4, 2)
     pts = np.concatenate([a, b, cross_pts.reshape(P, 16, 2)], axis=1)  # (P, 24, 2)
     valid = np.concatenate([_inside(a, b), _inside(b, a), ok_x.reshape(P, 16)], axis=1)
@@ -72,22 +73,39 @@ def _pair_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(n >= 3, area, 0.0)
 
 
-def bev_intersection(boxes_a: np.ndarray, boxes_b: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
-    """``(N, M)`` exact intersection areas (m^2) of BEV boxes ``(N, 5)`` and ``(M, 5)``."""
-    boxes_a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 5)
-    boxes_b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 5)
-    out = np.zeros((len(boxes_a), len(boxes_b)))
-    if out.size == 0:
-        return out
-    ra = 0.5 * np.hypot(boxes_a[:, 2], boxes_a[:, 3])
-    rb = 0.5 * np.hypot(boxes_b[:, 2], boxes_b[:, 3])
-    d2 = (boxes_a[:, None, 0] - boxes_b[None, :, 0]) ** 2 + (boxes_a[:, None, 1] - boxes_b[None, :, 1]) ** 2
-    ia, ib = np.nonzero(d2 <= (ra[:, None] + rb[None, :]) ** 2)
-    ca, cb = bev_corners(boxes_a), bev_corners(boxes_b)
-    for s in range(0, len(ia), chunk):
-        i, j = ia[s:s + chunk], ib[s:s + chunk]
-        out[i, j] = _pair_intersection_area(ca[i], cb[j])
+def bev_intersection_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
+    """``(P,)`` exact intersection areas (m^2) of BEV boxes paired row by row, ``(P, 5)`` each."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 5)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 5)
+    out = np.zeros(len(a))
+    reach = 0.5 * (np.hypot(a[:, 2], a[:, 3]) + np.hypot(b[:, 2], b[:, 3]))
+    near = np.nonzero((a[:, 0] - b[:, 0]) ** 2 + (a[:, 1] - b[:, 1]) ** 2 <= reach ** 2)[0]
+    for s in range(0, len(near), chunk):
+        k = near[s:s + chunk]
+        out[k] = _pair_intersection_area(bev_corners(a[k]), bev_corners(b[k]))
     return out
+
+
+def bev_intersection(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
+    """``(N, M)`` exact intersection areas (m^2) of BEV boxes ``(N, 5)`` and ``(M, 5)``."""
+    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 5)
+    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 5)
+    i, j = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
+    return bev_intersection_pairs(a[i.ravel()], b[j.ravel()]).reshape(len(a), len(b))
+
+
+def iou_3d_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Row-by-row BEV IoU and 3D IoU of ``(P, 7)`` boxes ``(x, y, z, h, w, l, ry)``."""
+    inter_bev = bev_intersection_pairs(a[:, [0, 2, 5, 4, 6]], b[:, [0, 2, 5, 4, 6]])
+    area_a, area_b = a[:, 5] * a[:, 4], b[:, 5] * b[:, 4]
+    u_bev = area_a + area_b - inter_bev
+    bev = np.where(u_bev > 0, inter_bev / np.where(u_bev > 0, u_bev, 1.0), 0.0)
+    # y is down: a box spans [y - h, y]
+    top = np.maximum(a[:, 1] - a[:, 3], b[:, 1] - b[:, 3])
+    bottom = np.minimum(a[:, 1], b[:, 1])
+    inter = inter_bev * np.clip(bottom - top, 0.0, None)
+    union = area_a * a[:, 3] + area_b * b[:, 3] - inter
+    return bev, np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
 def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
@@ -103,14 +121,16 @@ def iou_3d(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """``(N, M)`` 3D IoU of ``(x, y, z, h, w, l, ry)`` boxes: BEV intersection times height overlap."""
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
     b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
-    inter_bev = bev_intersection(a[:, [0, 2, 5, 4, 6]], b[:, [0, 2, 5, 4, 6]])
-    # y is down: a box spans [y - h, y]
-    top = np.maximum(a[:, None, 1] - a[:, None, 3], b[None, :, 1] - b[None, :, 3])
-    bottom = np.minimum(a[:, None, 1], b[None, :, 1])
-    inter = inter_bev * np.clip(bottom - top, 0.0, None)
-    vol_a = (a[:, 3] * a[:, 4] * a[:, 5])[:, None]
-    vol_b = (b[:, 3] * b[:, 4] * b[:, 5])[None, :]
-    union = vol_a + vol_b - inter
+    i, j = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
+    return iou_3d_pairs(a[i.ravel()], b[j.ravel()])[1].reshape(len(a), len(b))
+
+
+def box2d_iou_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-by-row 2D IoU of ``(P, 4)`` boxes."""
+    iw = np.clip(np.minimum(a[:, 2], b[:, 2]) - np.maximum(a[:, 0], b[:, 0]), 0, None)
+    ih = np.clip(np.minimum(a[:, 3], b[:, 3]) - np.maximum(a[:, 1], b[:, 1]), 0, None)
+    inter = iw * ih
+    union = (a[:, 2] - a[:, 0]) * (a[:, 3] - a[:, 1]) + (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) - inter
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
