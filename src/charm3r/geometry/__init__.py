@@ -25,6 +25,7 @@ from .camera import (
 from .ground import (
     ground_depth_lemma1,
     ground_depth_lemma2,
+    ground_disparity_lemma2,
     ground_depth_pitch,
     pixel_shift_for_height_change,
 )

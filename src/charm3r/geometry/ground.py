@@ -60,3 +60,11 @@ def pixel_shift_for_height_change(v, depth_m, fy, dh_m):
     u and z do not change; a positive ``dh_m`` (camera higher) moves points down the image.
     """
     return v + fy * dh_m / depth_m
+
+
+def ground_disparity_lemma2(v, fy, cy, cam_height_m, b2=0.0):
+    """Inverse ground depth ``1 / z = (v - cy) / (fy (H - b2))`` of Lemma 2.
+
+    Finite (zero) at the horizon row, where the depth itself is infinite, so gradients stay finite.
+    """
+    return (v - cy) / (fy * (cam_height_m - b2))
