@@ -1,0 +1,58 @@
+"""Backbones created by name through timm (``pretrained=False``; local weight files load for real),
+and a neck that fuses their pyramid into one stride-4 feature map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..errors import ConfigError
+
+
+def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int = 3) -> nn.Module:
+    """A timm model in ``features_only`` mode. ``weights_path``: a local ``state_dict`` file."""
+    import timm
+
+    try:
+        model = timm.create_model(name, pretrained=False, features_only=True, in_chans=in_chans)
+    except RuntimeError as exc:
+        raise ConfigError(f"unknown backbone {name!r}: {exc}") from None
+    if weights_path is not None:
+        path = Path(weights_path)
+        if not path.is_file():
+            raise ConfigError(f"backbone weights not found: {path}")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        state = state.get("state_dict", state) if isinstance(state, dict) else state
+        own = model.state_dict()
+        matched = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
+        if not matched:
+            raise ConfigError(f"{path}: no parameter matches backbone {name!r}")
+        model.load_state_dict(matched, strict=False)
+    return model
+
+
+class StrideFourNeck(nn.Module):
+    """Top-down fusion of the stride 4, 8, 16, 32 features to ``out_channels`` at stride 4.
+
+    Input: the backbone's feature list; output ``(B, C, H/4, W/4)``.
+    """
+
+    def __init__(self, *, in_channels: list[int], reductions: list[int], out_channels: int = 64):
+        super().__init__()
+        keep = [i for i, r in enumerate(reductions) if r >= 4]
+        if not keep or reductions[keep[0]] != 4:
+            raise ConfigError(f"backbone must give a stride-4 feature map, has strides {reductions}")
+        self.keep = keep
+        self.lateral = nn.ModuleList(nn.Conv2d(in_channels[i], out_channels, 1) for i in keep)
+        self.smooth = nn.Sequential(nn.Conv2d(out_channels, out_channels, 3, padding=1, bias=False),
+                                    nn.BatchNorm2d(out_channels), nn.ReLU(inplace=True))
+
+    def forward(self, feats: list[torch.Tensor]) -> torch.Tensor:
+        feats = [feats[i] for i in self.keep]
+        x = self.lateral[-1](feats[-1])
+        for lat, f in zip(reversed(self.lateral[:-1]), reversed(feats[:-1])):
+            x = lat(f) + F.interpolate(x, size=f.shape[-2:], mode="bilinear", align_corners=False)
+        return self.smooth(x)

@@ -1,0 +1,101 @@
+"""GUP Net-style monocular 3D detector with the CHARM3R ground-depth fusion.
+
+Forward (training): images ``(B, 3, H, W)``, per-image intrinsics ``K (B, 3, 3)`` and camera heights
+``cam_height_m (B,)`` of the *input* images (after augmentation), and ROI boxes ``(N, 5)`` (GT 2D
+boxes while training) with their classes. Returns the dense maps and, per ROI, the 3D outputs with
+the regressed, ground and fused depths. Everything is in input-image pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .backbone import StrideFourNeck, build_backbone
+from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, fuse_depth, ground_depth
+from .heads import DenseHeads, RoiHead
+
+CLASS_NAMES = ("Car", "Pedestrian", "Cyclist")
+# class mean sizes (h, w, l), metres: the authors' CARLA data (SPEC section 4)
+MEAN_SIZES_HWL = ((1.8032, 2.1036, 4.8104), (1.7431, 0.8494, 0.9110), (1.7336, 0.8230, 1.7530))
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Model settings. ``depth_mode``: regress | charm3r | charm3r_official | learned | ground."""
+
+    backbone: str = "regnetx_002"
+    backbone_weights: str | None = None
+    neck_channels: int = 64
+    depth_mode: str = "charm3r"
+    alpha_mode: str = "product"
+    ground_relu: bool = True
+    far_depth_m: float = 200.0
+    plucker: bool = False
+
+    def __post_init__(self):
+        if self.depth_mode not in DEPTH_MODES:
+            raise ValueError(f"depth_mode must be one of {DEPTH_MODES}, got {self.depth_mode!r}")
+        if self.alpha_mode not in ALPHA_MODES:
+            raise ValueError(f"alpha_mode must be one of {ALPHA_MODES}, got {self.alpha_mode!r}")
+
+
+class Detector(nn.Module):
+    def __init__(self, *, config: DetectorConfig):
+        super().__init__()
+        self.config = config
+        in_chans = 3 + (6 if config.plucker else 0)
+        self.backbone = build_backbone(config.backbone, weights_path=config.backbone_weights, in_chans=in_chans)
+        info = self.backbone.feature_info
+        self.neck = StrideFourNeck(in_channels=info.channels(), reductions=info.reduction(),
+                                   out_channels=config.neck_channels)
+        self.dense = DenseHeads(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
+        self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
+        self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
+
+    def forward_features(self, images: torch.Tensor) -> torch.Tensor:
+        """``(B, C, H/4, W/4)`` stride-4 features."""
+        return self.neck(self.backbone(images))
+
+    def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> dict:
+        """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
+        cfg = self.config
+        onehot = nn.functional.one_hot(cls_idx, len(CLASS_NAMES))
+        out = self.roi(feat, boxes, K, onehot)
+        b = boxes[:, 1:]
+        w2d = (b[:, 2] - b[:, 0]).clamp(min=1.0)
+        h2d = (b[:, 3] - b[:, 1]).clamp(min=1.0)
+        cu, cv = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+        Kb = K[boxes[:, 0].long()]
+        fy, cy = Kb[:, 1, 1], Kb[:, 1, 2]
+        H = cam_height_m[boxes[:, 0].long()]
+        u_c = cu + out["offset3d"][:, 0] * w2d
+        v_c = cv + out["offset3d"][:, 1] * h2d
+        dims = self.mean_sizes[cls_idx] + out["size3d"]
+        h3d = dims[:, 0].clamp(min=0.1)
+        z_geo = fy * h3d / h2d
+        z_res = 1.0 / torch.sigmoid(out["depth"][:, 0]) - 1.0
+        # log-variance of z_geo from that of h (delta method), combined with the residual's (GUP)
+        lv_geo = out["h_logvar"][:, 0] + 2 * torch.log(fy / h2d)
+        lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
+        v_b = bottom_centre_v(v_c, cv, h2d, out["alpha"][:, 0], mode=cfg.alpha_mode)
+        z_ground = ground_depth(v_b, fy, cy, H, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
+        lam = torch.sigmoid(out["lam"][:, 0])
+        z = fuse_depth(cfg.depth_mode, z_geo=z_geo, z_res=z_res, z_ground=z_ground, lam=lam)
+        lv_g = out["alpha_logvar"][:, 0]
+        lv = {"regress": lv_reg, "ground": lv_g,
+              "charm3r": torch.logaddexp(lv_reg, lv_g) - math.log(4.0),
+              "charm3r_official": torch.logsumexp(torch.stack([lv_g / 2, out["depth_logvar"][:, 0] / 2, lv_geo]), 0),
+              "learned": torch.logaddexp(lv_reg, lv_g) - math.log(4.0)}[cfg.depth_mode]
+        return {"u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
+                "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
+                "alpha": out["alpha"][:, 0]}
+
+    def forward(self, images, boxes, cls_idx, K, cam_height_m) -> dict:
+        feat = self.forward_features(images)
+        out = self.dense(feat)
+        out["rois"] = self.forward_head(feat, boxes, cls_idx, K, cam_height_m)
+        return out

@@ -1,0 +1,70 @@
+import pytest
+import torch
+
+from charm3r.errors import ConfigError
+from charm3r.model import DEPTH_MODES, Detector, DetectorConfig
+from charm3r.model.heads import ROI_LAYOUT
+
+K = torch.tensor([[353.9, 0, 224], [0, 353.9, 80], [0, 0, 1.0]]).expand(2, 3, 3)
+BOXES = torch.tensor([[0, 100, 80, 160, 120], [1, 200, 90, 230, 110.0], [1, 300, 85, 340, 140.0]])
+CLS = torch.tensor([0, 1, 2])
+HEIGHTS = torch.tensor([1.511, 2.273])
+
+
+@pytest.fixture(scope="module", params=["regnetx_002", "resnet18"])
+def backbone(request):
+    return request.param
+
+
+@pytest.mark.parametrize("mode", DEPTH_MODES)
+def test_detector_contract(backbone, mode):
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(backbone=backbone, depth_mode=mode))
+    with torch.no_grad():  # away from the zero init, where v_c = v_c2d and d v_b / d alpha = 0
+        m.roi.out.bias.normal_(0.0, 0.1)
+    out = m(torch.randn(2, 3, 192, 448), BOXES, CLS, K, HEIGHTS)
+    assert out["heatmap"].shape == (2, 3, 48, 112)
+    assert out["offset2d"].shape == out["size2d"].shape == (2, 2, 48, 112)
+    r = out["rois"]
+    assert r["z"].shape == (3,) and r["dims_hwl"].shape == (3, 3) and r["heading"].shape == (3, 24)
+    assert torch.isfinite(r["z"]).all() and torch.isfinite(r["z_logvar"]).all()
+    if mode == "charm3r":
+        torch.testing.assert_close(r["z"], (r["z_reg"] + r["z_ground"]) / 2)
+    r["z"].sum().backward()
+    g = m.roi.out.weight.grad
+    alpha_row = list(ROI_LAYOUT).index("alpha")
+    start = sum(list(ROI_LAYOUT.values())[:alpha_row])
+    if mode in ("charm3r", "charm3r_official", "learned", "ground"):
+        assert g[start].abs().sum() > 0  # gradients reach the alpha head
+    else:
+        assert g[start].abs().sum() == 0
+
+
+def test_ground_depth_uses_each_images_camera_height():
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="ground"))
+    boxes = torch.tensor([[0, 100, 80, 160, 120], [1, 100, 80, 160, 120.0]])
+    out = m(torch.zeros(2, 3, 192, 448), boxes, torch.tensor([0, 0]), K, HEIGHTS)["rois"]
+    # same pixels, same features (zero images), different heights: depth scales with H
+    ratio = out["z_ground"][1] / out["z_ground"][0]
+    assert float(ratio) == pytest.approx(2.273 / 1.511, rel=1e-5)
+
+
+def test_bad_config_and_backbone():
+    with pytest.raises(ValueError, match="depth_mode must be one of"):
+        DetectorConfig(depth_mode="avg")
+    with pytest.raises(ConfigError, match="unknown backbone"):
+        Detector(config=DetectorConfig(backbone="no_such_net"))
+
+
+def test_local_backbone_weights_load(tmp_path):
+    from charm3r.model.backbone import build_backbone
+
+    a = build_backbone("resnet18")
+    torch.save(a.state_dict(), tmp_path / "w.pt")
+    b = build_backbone("resnet18", weights_path=str(tmp_path / "w.pt"))
+    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
+        torch.testing.assert_close(va, vb)
+    torch.save({"unrelated": torch.zeros(1)}, tmp_path / "bad.pt")
+    with pytest.raises(ConfigError, match="no parameter matches"):
+        build_backbone("resnet18", weights_path=str(tmp_path / "bad.pt"))
