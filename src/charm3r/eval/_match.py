@@ -96,15 +96,19 @@ def _frame(f, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_al
 
 
 @njit(cache=True)
-def collect_tp_scores(n_frames, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_alpha,
-                      dt_box, dc_box, dc_off, min_overlap):
-    """Pass 1: scores of the true positives at threshold 0 (compute_fp off), over all frames."""
+def _buffers(n_frames, gt_off, dt_off):
+    """Per-frame scratch: detection flags sized for the largest frame, and room for every TP score."""
     max_dt = 1
     for f in range(n_frames):
         max_dt = max(max_dt, dt_off[f + 1] - dt_off[f])
-    assigned = np.zeros(max_dt, dtype=np.bool_)
-    ign_thr = np.zeros(max_dt, dtype=np.bool_)
-    out = np.empty(gt_off[n_frames] + 1)
+    return np.zeros(max_dt, dtype=np.bool_), np.zeros(max_dt, dtype=np.bool_), np.empty(gt_off[n_frames] + 1)
+
+
+@njit(cache=True)
+def collect_tp_scores(n_frames, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_alpha,
+                      dt_box, dc_box, dc_off, min_overlap):
+    """Pass 1: scores of the true positives at threshold 0 (compute_fp off), over all frames."""
+    assigned, ign_thr, out = _buffers(n_frames, gt_off, dt_off)
     n = 0
     for f in range(n_frames):
         _, _, _, _, n = _frame(f, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_alpha, dt_box,
@@ -136,12 +140,7 @@ def precision_recall(n_frames, thresholds, ov, ov_off, gt_off, dt_off, ign_gt, i
     """Pass 2: ``(T, 4)`` sums of tp, fp, fn, similarity at each threshold."""
     T = len(thresholds)
     pr = np.zeros((T, 4))
-    max_dt = 1
-    for f in range(n_frames):
-        max_dt = max(max_dt, dt_off[f + 1] - dt_off[f])
-    assigned = np.zeros(max_dt, dtype=np.bool_)
-    ign_thr = np.zeros(max_dt, dtype=np.bool_)
-    scratch = np.empty(gt_off[n_frames] + 1)
+    assigned, ign_thr, scratch = _buffers(n_frames, gt_off, dt_off)
     for f in range(n_frames):
         if gt_off[f + 1] == gt_off[f] and dt_off[f + 1] == dt_off[f]:
             continue
