@@ -184,3 +184,21 @@ def test_generate_cli_layout_and_read_back(tmp_path):
     total = sum(manifest["counts"]["val"]["objects"].values())
     assert total == sum(len(s.objects) for h in manifest["val_heights"]
                         for s in MultiHeightDataset(out, split="val", dh_inches=h))
+
+
+def test_pitch_jitter_is_written_into_the_calib(tmp_path):
+    import math
+
+    from charm3r.data import read_calib
+
+    cfg = GenerateConfig(train_scenes=2, val_scenes=0, pitch_jitter_deg=3.0, seed=5)
+    generate(tmp_path, cfg, progress=False)
+    pitches = []
+    for i in range(2):
+        calib = read_calib(tmp_path / "height0" / "training" / "calib" / f"{i:06d}.txt")
+        cam = calib.camera()
+        assert cam.cam_height_m == pytest.approx(PRESET.base_height_m, abs=1e-9)
+        pitches.append(cam.pitch_rad)
+        want = build_scene("train", scene_seed(cfg, "train", i), pitch_jitter_deg=3.0).pitch_rad
+        assert cam.pitch_rad == pytest.approx(want, abs=1e-9)
+    assert all(0 < abs(p) <= math.radians(3.0) for p in pitches)
