@@ -1,0 +1,39 @@
+import math
+
+import numpy as np
+import pytest
+
+from charm3r.data import Object3D
+from charm3r.data.targets import build_targets, gaussian_radius
+from charm3r.geometry import project_points
+
+K = np.array([[353.9, 0, 224], [0, 353.9, 80], [0, 0, 1.0]])
+
+
+def obj(cls="Car", box=(100.0, 90.0, 180.0, 140.0), z=12.0, occ=0, trunc=0.0):
+    return Object3D(cls, trunc, occ, -1.6, list(box), [1.5, 1.8, 4.2], [1.0, 1.511, z], -1.52)
+
+
+def test_peak_offsets_and_3d_centre():
+    t = build_targets([obj()], K, (192, 448))
+    # 2D centre (140, 115) -> stride-4 cell (35, 28) with offset (0, 0.75)
+    assert t["mask"].sum() == 1 and t["index"][0] == 28 * 112 + 35
+    np.testing.assert_allclose(t["offset2d"][0], [0.0, 0.75])
+    assert t["heatmap"][0, 28, 35] == 1.0 and t["heatmap"][0].max() == 1.0 and t["heatmap"][1:].max() == 0
+    np.testing.assert_allclose(t["size2d"][0], [80, 50])
+    uc, vc = project_points(np.array([1.0, 1.511 - 0.75, 12.0]), K)
+    np.testing.assert_allclose(t["offset3d"][0], [(uc - 140) / 80, (vc - 115) / 50], rtol=1e-6)
+    k, r = int(t["heading_bin"][0]), float(t["heading_res"][0])
+    assert math.cos(k * math.pi / 6 + r - (-1.6)) == pytest.approx(1.0)
+
+
+def test_recipe_filters():
+    objs = [obj(cls="Van"), obj(box=(0, 0, 50, 20)), obj(trunc=0.6), obj(occ=3), obj(z=1.5), obj(cls="Cyclist")]
+    t = build_targets(objs, K, (192, 448))
+    assert t["mask"].sum() == 1 and t["cls"][0] == 2
+
+
+def test_gaussian_radius_hand_value():
+    # CenterNet's third case governs a 20 x 40 box at IoU 0.7:
+    # (-b3 + sqrt(b3^2 - 4 a3 c3)) / 2 with a3 = 2.8, b3 = -84, c3 = -240
+    assert gaussian_radius(20, 40) == pytest.approx((-84 + math.sqrt(84 ** 2 + 4 * 2.8 * 240)) / 2)
