@@ -16,7 +16,7 @@ import pybullet as pb
 
 from ..data.kitti import Object3D
 from ..geometry import Camera, alpha_from_rotation_y, box2d_of_corners, box3d_corners, wrap_angle
-from .parts import Part, Scene, euler_matrix
+from .parts import Part, Scene
 
 NEAR_M, FAR_M = 0.1, 300.0
 MIN_DEPTH_M = 2.0
@@ -100,7 +100,9 @@ def _prism_mesh(profile, width):
 
 
 def _visual_shape(client: int, part: Part) -> int:
-    kw = dict(rgbaColor=list(part.rgba), physicsClientId=client)
+    """A pybullet visual shape carrying the part's own pose in its body's frame."""
+    kw = dict(rgbaColor=list(part.rgba), visualFramePosition=list(part.pos),
+              visualFrameOrientation=pb.getQuaternionFromEuler(part.euler), physicsClientId=client)
     if part.kind == "box":
         return pb.createVisualShape(pb.GEOM_BOX, halfExtents=list(part.size), **kw)
     if part.kind == "cylinder":
@@ -114,31 +116,20 @@ def _visual_shape(client: int, part: Part) -> int:
 
 
 def spawn(client: int, parts: list[Part], xy=(0.0, 0.0), yaw: float = 0.0, z: float = 0.0) -> int:
-    """One multibody from parts given in its own frame; returns its unique id."""
+    """One multibody at ``(x, y, z)`` with heading ``yaw`` from parts given in its own frame.
+
+    Each shape carries its part's pose, so the fixed links all sit at the body's origin.
+    """
     shapes = [_visual_shape(client, p) for p in parts]
-    quats = [pb.getQuaternionFromEuler(p.euler) for p in parts]
     n = len(parts) - 1
-    base = parts[0]
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    base_pos = R @ np.asarray(base.pos) + np.array([xy[0], xy[1], z])
-    base_R = R @ euler_matrix(base.euler)
-    base_q = pb.getQuaternionFromEuler((0, 0, yaw))
-    base_q = pb.multiplyTransforms((0, 0, 0), base_q, (0, 0, 0), quats[0])[1]
-    # links are placed relative to the base frame
-    inv_R = base_R.T
-    link_pos = [(inv_R @ (R @ np.asarray(p.pos) + np.array([xy[0], xy[1], z]) - base_pos)).tolist()
-                for p in parts[1:]]
-    inv_q = pb.invertTransform((0, 0, 0), base_q)[1]
-    link_q = [pb.multiplyTransforms((0, 0, 0), inv_q, (0, 0, 0),
-                                    pb.multiplyTransforms((0, 0, 0), pb.getQuaternionFromEuler((0, 0, yaw)),
-                                                          (0, 0, 0), q)[1])[1] for q in quats[1:]]
     return pb.createMultiBody(
-        baseMass=0, baseVisualShapeIndex=shapes[0], basePosition=base_pos.tolist(), baseOrientation=base_q,
+        baseMass=0, baseVisualShapeIndex=shapes[0], basePosition=[xy[0], xy[1], z],
+        baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
         linkMasses=[0] * n, linkCollisionShapeIndices=[-1] * n, linkVisualShapeIndices=shapes[1:],
-        linkPositions=link_pos, linkOrientations=link_q, linkInertialFramePositions=[[0, 0, 0]] * n,
-        linkInertialFrameOrientations=[[0, 0, 0, 1]] * n, linkParentIndices=[0] * n,
-        linkJointTypes=[pb.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n, physicsClientId=client)
+        linkPositions=[[0, 0, 0]] * n, linkOrientations=[[0, 0, 0, 1]] * n,
+        linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
+        linkParentIndices=[0] * n, linkJointTypes=[pb.JOINT_FIXED] * n, linkJointAxis=[[0, 0, 1]] * n,
+        physicsClientId=client)
 
 
 @dataclass

@@ -196,14 +196,12 @@ class SceneBuilder:
                     parts = [Part("box", (length / 2, depth / 2, height / 2), pos=(x, y, height / 2),
                                   euler=(0, 0, h), rgba=colour + (1.0,))]
                     # rows of windows on the street face
-                    face = side * -1
                     win = _vary(rng, (0.2, 0.25, 0.32), 0.05) + (1.0,)
                     floors = int(height // 3.2)
                     for f in range(1, floors):
                         xw, yw, _ = road.point(s + length / 2, side * (setback - 0.03))
                         parts.append(Part("box", (length / 2 - 0.8, 0.05, 0.6), pos=(xw, yw, f * 3.2 + 0.2),
                                           euler=(0, 0, h), rgba=win))
-                    del face
                     self.scenery.append(parts)
                 s += length + rng.uniform(0.0, 6.0)
             # trees and poles on the sidewalk's outer half
