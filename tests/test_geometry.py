@@ -190,3 +190,21 @@ def test_affine_intrinsics_flip_and_scale_keep_ground_depth_exact():
     u2, v2 = A @ np.array([u, v, 1.0])
     z = ground_depth_lemma2(v2, K2[1, 1], K2[1, 2], 1.511)
     assert z == pytest.approx(17.0)
+
+
+def test_plucker_rays_are_unit_directions_with_orthogonal_moments():
+    from charm3r.geometry import backproject, plucker_rays
+
+    K = np.array([[353.9, 0, 224.0], [0, 353.9, 80.0], [0, 0, 1.0]])
+    r = plucker_rays(K, 1.6, (192, 448))
+    assert r.shape == (6, 192, 448)
+    d, m = r[:3], r[3:]
+    np.testing.assert_allclose((d * d).sum(0), 1.0, atol=1e-12)
+    np.testing.assert_allclose((d * m).sum(0), 0.0, atol=1e-12)  # a Plucker moment is orthogonal to d
+    # the direction of pixel (u, v) is that of its back-projected point
+    p = backproject(np.array([300.0, 150.0]), 1.0, K)
+    np.testing.assert_allclose(d[:, 150, 300], p / np.linalg.norm(p), atol=1e-12)
+    # the moment is o x d with o = (0, -H, 0): doubling H doubles it, the direction is unchanged
+    r2 = plucker_rays(K, 3.2, (192, 448))
+    np.testing.assert_allclose(r2[3:], 2 * m, atol=1e-12)
+    np.testing.assert_allclose(m[:, 150, 300], np.cross([0.0, -1.6, 0.0], d[:, 150, 300]), atol=1e-12)

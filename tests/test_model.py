@@ -68,3 +68,15 @@ def test_local_backbone_weights_load(tmp_path):
     torch.save({"unrelated": torch.zeros(1)}, tmp_path / "bad.pt")
     with pytest.raises(ConfigError, match="no parameter matches"):
         build_backbone("resnet18", weights_path=str(tmp_path / "bad.pt"))
+
+
+def test_plucker_input_sees_the_camera_height():
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(plucker=True, depth_mode="regress")).eval()
+    assert m.backbone.feature_info.channels()[0] > 0
+    x = torch.zeros(2, 3, 192, 448)
+    with torch.no_grad():
+        a = m.forward_features(x, K, torch.tensor([1.511, 1.511]))
+        b = m.forward_features(x, K, HEIGHTS)
+    # same images and intrinsics: only the height differs, and the features follow it
+    assert torch.equal(a[0], b[0]) and not torch.allclose(a[1], b[1])

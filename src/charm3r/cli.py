@@ -58,6 +58,60 @@ def _cmd_evaluate(args) -> int:
     return 0
 
 
+def _cmd_train(args) -> int:
+    from .train import load_config, train
+
+    cfg = load_config(args.config, args.set)
+    out = Path(args.out) if args.out else Path("runs") / Path(args.config).stem
+    final = train(cfg, out, resume=args.resume, device=args.device, progress=not args.quiet,
+                  max_epochs=args.max_epochs)
+    done = final.is_file()
+    print(f"{'done' if done else 'stopped (resumable)'}: {final if done else out / 'last.pt'}", file=sys.stderr)
+    return 0
+
+
+def _cmd_test(args) -> int:
+    from .eval import format_table
+    from .study import evaluate_checkpoint
+
+    out = Path(args.out) if args.out else Path(args.checkpoint).parent / "test" / f"height{args.height}"
+    doc = evaluate_checkpoint(args.checkpoint, args.data, args.height, out, split=args.split, device=args.device,
+                              progress=not args.quiet, metric=args.metric, iou=args.iou)
+    print(format_table(doc))
+    print(f"{doc['frames']} frames of {args.split} at dh={args.height:+d} in (camera {doc['cam_height_m']:.3f} m); "
+          f"predictions in {out / 'data'}, numbers in {out / 'metrics.json'}")
+    return 0
+
+
+def _cmd_predict(args) -> int:
+    from tqdm import tqdm
+
+    from .study import write_predictions
+    from .train import model_from_checkpoint, predict_samples, resolve_device
+    from .train.infer import collect_inputs
+
+    samples = collect_inputs(args.images, args.calib, args.camera_height)
+    dev = resolve_device(args.device)
+    model, cfg = model_from_checkpoint(args.checkpoint, device=dev)
+    out = Path(args.out)
+    n_obj = 0
+    it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=cfg.data.input_wh,
+                         device=dev, topk=cfg.test.topk, score_threshold=args.score_threshold)
+    for s, objects in it:
+        write_predictions(out / "data", [(s.frame_id, objects)])
+        n_obj += len(objects)
+        if args.draw:
+            from .viz import draw_scene
+
+            shown = [o for o in objects if o.score >= args.draw_threshold]
+            draw_scene(s.image, s.camera, {"prediction": shown}, out / "draw" / f"{s.frame_id}.png",
+                       title=f"{s.frame_id}  camera {s.cam_height_m:.3f} m  ({len(shown)} with score >= "
+                             f"{args.draw_threshold})")
+    print(f"{len(samples)} images, {n_obj} detections: {out / 'data'}" + (f", pictures in {out / 'draw'}"
+                                                                         if args.draw else ""))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="charm3r", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -95,6 +149,43 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--iou", default="strict", choices=["strict", "loose"])
     e.add_argument("--json", default=None, help="also write the numbers here")
     e.set_defaults(func=_cmd_evaluate)
+
+    t = sub.add_parser("train", help="train the detector from a YAML config (torchrun for several processes)")
+    t.add_argument("config", help="YAML config, e.g. configs/cpu.yaml")
+    t.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a config value (YAML syntax), e.g. --set model.depth_mode=regress")
+    t.add_argument("--out", default=None, help="run folder (default runs/<config name>)")
+    t.add_argument("--resume", action="store_true", help="continue the run in --out from its last checkpoint")
+    t.add_argument("--device", default="auto", help="auto (CUDA when present), cpu, cuda or cuda:N")
+    t.add_argument("--max-epochs", type=int, default=None, help="stop after this many epochs (resumable)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=_cmd_train)
+
+    te = sub.add_parser("test", help="predict and evaluate a split at one height with a checkpoint")
+    te.add_argument("checkpoint")
+    te.add_argument("--data", required=True, help="multi-height dataset root")
+    te.add_argument("--height", type=int, required=True, help="height change in inches, e.g. --height=-27")
+    te.add_argument("--split", default="val", choices=["train", "val"])
+    te.add_argument("--out", default=None, help="default: <checkpoint folder>/test/height<N>")
+    te.add_argument("--device", default="auto")
+    te.add_argument("--metric", default="ap40", choices=["ap40", "ap11"])
+    te.add_argument("--iou", default="strict", choices=["strict", "loose"])
+    te.add_argument("--quiet", action="store_true")
+    te.set_defaults(func=_cmd_test)
+
+    pr = sub.add_parser("predict", help="detect in a folder of images with their calib and camera height")
+    pr.add_argument("checkpoint")
+    pr.add_argument("--images", required=True, help="folder of .png/.jpg images, or one image")
+    pr.add_argument("--calib", required=True, help="one KITTI calib for all images, or a folder of <stem>.txt")
+    pr.add_argument("--camera-height", type=float, default=None, metavar="H",
+                    help="camera height above the ground in metres (default: from the calib's gd_to_cam)")
+    pr.add_argument("--out", required=True)
+    pr.add_argument("--draw", action="store_true", help="also save pictures with boxes and a bird's-eye view")
+    pr.add_argument("--score-threshold", type=float, default=0.05, help="detections written (default 0.05)")
+    pr.add_argument("--draw-threshold", type=float, default=0.3, help="detections drawn (default 0.3)")
+    pr.add_argument("--device", default="auto")
+    pr.add_argument("--quiet", action="store_true")
+    pr.set_defaults(func=_cmd_predict)
     return p
 
 

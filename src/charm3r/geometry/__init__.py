@@ -20,6 +20,7 @@ from .camera import (
     check_intrinsics,
     height_from_gd_to_cam,
     pitch_rotation,
+    plucker_rays,
     project_points,
 )
 from .ground import (

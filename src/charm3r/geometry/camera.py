@@ -91,6 +91,29 @@ def affine_intrinsics(K, A):
     return A3 @ K
 
 
+def plucker_rays(K, cam_height_m, image_hw):
+    """Per-pixel Plucker embedding of the viewing rays: ``(..., 6, H, W)`` = (d, o x d).
+
+    ``d`` is the unit ray direction ``K^-1 [u, v, 1]`` and ``o`` the camera centre in a ground-anchored
+    frame with the camera's axes: ``o = (0, -H, 0)`` (y points down, the ground is ``y = 0``), so the
+    camera height enters through the moment ``o x d = (-H d_z, 0, H d_x)``. ``K (..., 3, 3)``,
+    ``cam_height_m (...)``; pixels are those of an ``image_hw`` image with integer pixel centres.
+    """
+    h, w = image_hw
+    like = K
+    u = B.asarray(np.arange(w, dtype=np.float64), like=like)
+    v = B.asarray(np.arange(h, dtype=np.float64), like=like)
+    fx, fy = K[..., 0, 0, None, None], K[..., 1, 1, None, None]
+    cx, cy = K[..., 0, 2, None, None], K[..., 1, 2, None, None]
+    H = B.asarray(cam_height_m, like=like)[..., None, None]
+    dx = (u[None, :] - cx) / fx + 0 * v[:, None]
+    dy = (v[:, None] - cy) / fy + 0 * u[None, :]
+    norm = (dx * dx + dy * dy + 1.0) ** 0.5
+    dx, dy, dz = dx / norm, dy / norm, 1.0 / norm
+    zero = B.zeros_like(dx)
+    return B.stack([dx, dy, dz, -H * dz, zero, H * dx], axis=-3)
+
+
 @dataclass(frozen=True)
 class Camera:
     """A pinhole camera above a flat ground.

@@ -14,7 +14,9 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
+from .decode import decode_heading, decode_peaks
 from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, fuse_depth, ground_depth
 from .heads import DenseHeads, RoiHead
 
@@ -25,7 +27,14 @@ MEAN_SIZES_HWL = ((1.8032, 2.1036, 4.8104), (1.7431, 0.8494, 0.9110), (1.7336, 0
 
 @dataclass(frozen=True)
 class DetectorConfig:
-    """Model settings. ``depth_mode``: regress | charm3r | charm3r_official | learned | ground."""
+    """Model settings. ``depth_mode``: regress | charm3r | charm3r_official | learned | ground.
+
+    ``ground_stop_grad``: the depth loss reaches the ground branch through alpha only, not through the
+    projected 3D centre ``v_c`` (which keeps its own offset loss). Without it the fused depth loss
+    pulls ``v_c`` to wherever the ground depth fits before alpha learns anything (alpha's gradient
+    is zero while ``v_c = v_c2d``), and the boxes' y comes out biased (measured: 0.3-0.4 m on an
+    overfitted model); README "Design notes".
+    """
 
     backbone: str = "regnetx_002"
     backbone_weights: str | None = None
@@ -35,6 +44,7 @@ class DetectorConfig:
     ground_relu: bool = True
     far_depth_m: float = 200.0
     plucker: bool = False
+    ground_stop_grad: bool = True
 
     def __post_init__(self):
         if self.depth_mode not in DEPTH_MODES:
@@ -56,8 +66,12 @@ class Detector(nn.Module):
         self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
 
-    def forward_features(self, images: torch.Tensor) -> torch.Tensor:
-        """``(B, C, H/4, W/4)`` stride-4 features."""
+    def forward_features(self, images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> torch.Tensor:
+        """``(B, C, H/4, W/4)`` stride-4 features; with ``plucker`` the 6 ray channels are appended
+        to the RGB input first (SPEC section 5)."""
+        if self.config.plucker:
+            rays = plucker_rays(K.to(images.dtype), cam_height_m.to(images.dtype), images.shape[-2:])
+            images = torch.cat([images, rays], dim=1)
         return self.neck(self.backbone(images))
 
     def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> dict:
@@ -81,7 +95,8 @@ class Detector(nn.Module):
         # log-variance of z_geo from that of h (delta method), combined with the residual's (GUP)
         lv_geo = out["h_logvar"][:, 0] + 2 * torch.log(fy / h2d)
         lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
-        v_b = bottom_centre_v(v_c, cv, h2d, out["alpha"][:, 0], mode=cfg.alpha_mode)
+        v_c_ground = v_c.detach() if cfg.ground_stop_grad else v_c
+        v_b = bottom_centre_v(v_c_ground, cv, h2d, out["alpha"][:, 0], mode=cfg.alpha_mode)
         z_ground = ground_depth(v_b, fy, cy, H, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
         lam = torch.sigmoid(out["lam"][:, 0])
         z = fuse_depth(cfg.depth_mode, z_geo=z_geo, z_res=z_res, z_ground=z_ground, lam=lam)
@@ -90,12 +105,43 @@ class Detector(nn.Module):
               "charm3r": torch.logaddexp(lv_reg, lv_g) - math.log(4.0),
               "charm3r_official": torch.logsumexp(torch.stack([lv_g / 2, out["depth_logvar"][:, 0] / 2, lv_geo]), 0),
               "learned": torch.logaddexp(lv_reg, lv_g) - math.log(4.0)}[cfg.depth_mode]
-        return {"u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
+        return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
                 "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
-                "alpha": out["alpha"][:, 0]}
+                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": out["alpha"][:, 0]}
 
     def forward(self, images, boxes, cls_idx, K, cam_height_m) -> dict:
-        feat = self.forward_features(images)
+        feat = self.forward_features(images, K, cam_height_m)
         out = self.dense(feat)
-        out["rois"] = self.forward_head(feat, boxes, cls_idx, K, cam_height_m)
+        out["rois"] = self.forward_head(feat.float(), boxes.float(), cls_idx, K.float(), cam_height_m.float())
+        return out
+
+    @torch.no_grad()
+    def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
+        """Detections of each image, in input-image pixels and camera-frame metres.
+
+        Peaks of the heatmap (3x3 max-pool, top-``topk``) give 2D boxes and classes; the ROI head gives
+        the 3D outputs. ``score = heatmap score x exp(-sigma)``, sigma the depth's standard deviation.
+        Per image: ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha",
+        "z_reg", "z_ground"}`` tensors, kept where ``score > score_threshold``.
+        """
+        feat = self.forward_features(images, K, cam_height_m)
+        dense = self.dense(feat)
+        h_img, w_img = images.shape[-2:]
+        heat, cls, boxes = decode_peaks(dense["heatmap"].float(), dense["offset2d"].float(), dense["size2d"].float(),
+                                        topk=topk, stride=self.roi.stride, image_wh=(w_img, h_img))
+        B, k = heat.shape
+        batch = torch.arange(B, device=images.device).repeat_interleave(k).to(boxes.dtype)
+        rois = torch.cat([batch[:, None], boxes.reshape(-1, 4)], dim=1)
+        r = self.forward_head(feat.float(), rois, cls.reshape(-1), K.float(), cam_height_m.float())
+        sigma = torch.exp(0.5 * r["z_logvar"])
+        score = heat.reshape(-1) * torch.exp(-sigma)
+        alpha = decode_heading(r["heading"])
+        out = []
+        for b in range(B):
+            sl = slice(b * k, (b + 1) * k)
+            keep = score[sl] > score_threshold
+            out.append({"cls": cls[b][keep], "score": score[sl][keep], "box2d": boxes[b][keep],
+                        "uv_c": torch.stack([r["u_c"][sl], r["v_c"][sl]], 1)[keep], "z": r["z"][sl][keep],
+                        "dims_hwl": r["dims_hwl"][sl][keep], "alpha": alpha[sl][keep],
+                        "z_reg": r["z_reg"][sl][keep], "z_ground": r["z_ground"][sl][keep]})
         return out

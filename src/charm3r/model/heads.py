@@ -21,13 +21,17 @@ def _head(cin: int, cout: int, hidden: int, bias: float = 0.0) -> nn.Sequential:
 
 class DenseHeads(nn.Module):
     """``heatmap (B, num_classes, h, w)`` (logits), ``offset2d (B, 2, h, w)``, ``size2d (B, 2, h, w)``
-    (2D box width and height in input pixels), all on the stride-4 map."""
+    (log of the 2D box width and height in stride cells), all on the stride-4 map.
+
+    The size is regressed in log space (CenterNet and GUP regress it linearly): an L1 loss on the log
+    is a relative error, which is what the depth ``z_geo = f h3d / h2d`` inherits, and small boxes
+    learn as fast as large ones (README "Design notes")."""
 
     def __init__(self, *, channels: int, num_classes: int = 3, hidden: int = 64):
         super().__init__()
         self.heatmap = _head(channels, num_classes, hidden, bias=-2.19)  # prior 0.1, as CenterNet
         self.offset2d = _head(channels, 2, hidden)
-        self.size2d = _head(channels, 2, hidden)
+        self.size2d = _head(channels, 2, hidden, bias=2.0)  # exp(2) ~ 7 cells ~ 30 px
 
     def forward(self, feat):
         return {"heatmap": self.heatmap(feat), "offset2d": self.offset2d(feat), "size2d": self.size2d(feat)}

@@ -1,0 +1,83 @@
+"""Testing a checkpoint on one split at one height: KITTI-format predictions, then the evaluation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._io import atomic_write_json, atomic_write_text
+from ..data import MultiHeightDataset
+from ..eval import evaluate
+from ..train import model_from_checkpoint, predict_samples, resolve_device
+
+
+def write_predictions(pred_dir, frames) -> None:
+    """Write ``[(frame_id, objects)]`` as 16-field KITTI label files (each atomically)."""
+    pred_dir = Path(pred_dir)
+    pred_dir.mkdir(parents=True, exist_ok=True)
+    for fid, objects in frames:
+        atomic_write_text(pred_dir / f"{fid}.txt", "".join(o.to_line() + "\n" for o in objects))
+
+
+def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, split: str = "val", device: str = "auto",
+                    progress: bool = True, metric: str = "ap40", iou: str = "strict", batch_size: int | None = None,
+                    max_frames: int | None = None, frame_ids=None, model=None, cfg=None) -> dict:
+    """Predict ``split`` at height ``dh_inches`` and evaluate it.
+
+    Writes ``OUT/data/NNNNNN.txt`` and ``OUT/metrics.json`` when ``out_dir`` is given. Returns the
+    :func:`charm3r.eval.evaluate` document plus ``frames``, ``dh_inches``, ``cam_height_m`` and, for
+    fused models, ``mde_reg``/``mde_ground`` (the MDE of each branch's depth alone). ``frame_ids``
+    restricts the split to those frames, ``max_frames`` to its first frames.
+    """
+    from tqdm import tqdm
+
+    from ..eval import mean_depth_error
+
+    dev = resolve_device(device)
+    if model is None:
+        model, cfg = model_from_checkpoint(checkpoint, device=dev)
+    ds = MultiHeightDataset(data_root, split=split, dh_inches=dh_inches, base_height_m=cfg.data.base_height_m)
+    if frame_ids is not None:
+        ds.frame_ids = list(frame_ids)
+    if max_frames is not None:
+        ds.frame_ids = ds.frame_ids[:max_frames]
+    gt, pred, pred_reg, pred_ground, ids, heights = [], [], [], [], [], []
+    it = predict_samples(model, tqdm(ds, desc=f"test dh={dh_inches:+d}", disable=not progress, leave=False),
+                         input_wh=cfg.data.input_wh, device=dev, batch_size=batch_size or cfg.test.batch_size,
+                         topk=cfg.test.topk, score_threshold=cfg.test.score_threshold, extras=True)
+    fused = cfg.model.depth_mode in ("charm3r", "charm3r_official", "learned")
+    for sample, objects, det in it:
+        ids.append(sample.frame_id)
+        gt.append(sample.objects)
+        pred.append(objects)
+        heights.append(sample.cam_height_m)
+        if fused:
+            pred_reg.append(_with_depth(objects, det["z_reg"]))
+            pred_ground.append(_with_depth(objects, det["z_ground"]))
+    if out_dir is not None:
+        write_predictions(Path(out_dir) / "data", zip(ids, pred))
+    doc = evaluate(gt, pred, metric=metric, iou=iou)
+    doc.update(frames=len(ids), dh_inches=dh_inches, split=split,
+               cam_height_m=float(sum(heights) / max(len(heights), 1)))
+    if fused:
+        doc["mde_reg"] = mean_depth_error(gt, pred_reg)
+        doc["mde_ground"] = mean_depth_error(gt, pred_ground)
+    if out_dir is not None:
+        atomic_write_json(Path(out_dir) / "metrics.json", doc)
+    return doc
+
+
+def _with_depth(objects, z):
+    """Copies of ``objects`` moved along their viewing ray to depth ``z`` (same 2D box)."""
+    import copy
+
+    out = []
+    for o, zi in zip(objects, z.tolist()):
+        o2 = copy.deepcopy(o)
+        scale = zi / o.location[2] if o.location[2] != 0 else 1.0
+        centre_y = o.location[1] - o.dims_hwl[0] / 2
+        o2.location = o.location.copy()
+        o2.location[0] *= scale
+        o2.location[1] = centre_y * scale + o.dims_hwl[0] / 2
+        o2.location[2] = zi
+        out.append(o2)
+    return out

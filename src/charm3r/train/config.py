@@ -1,0 +1,236 @@
+"""Run configuration: YAML files validated into frozen dataclasses.
+
+A config file has one section per dataclass below (``data``, ``model``, ``augment``, ``targets``,
+``optim``, ``loss``, ``train``, ``test``); every key is optional and defaults to the field's value.
+An unknown or mistyped key, or a value of the wrong type, is an error that names the file and key.
+``--set section.key=value`` overrides (values parsed as YAML) go through the same validation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from ..data.augment import AugmentConfig
+from ..data.targets import TargetConfig
+from ..errors import ConfigError
+from ..model import DetectorConfig
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Training data: a multi-height root (``charm3r generate`` / the authors' CARLA layout) and the
+    heights (inches) to train on; images are resized to ``input_wh`` (K follows). ``image_set``
+    names a file of frame ids to use instead of ``ROOT/ImageSets/<split>.txt``; ``max_frames`` keeps
+    only the first frames of each height (quick runs, overfitting checks)."""
+
+    root: str = "data/demo"
+    train_heights: tuple[int, ...] = (0,)
+    split: str = "train"
+    input_wh: tuple[int, int] = (448, 192)
+    base_height_m: float = 1.511
+    max_frames: int | None = None
+    image_set: str | None = None
+
+    def __post_init__(self):
+        if not self.train_heights:
+            raise ValueError("train_heights must name at least one height")
+        if any(v <= 0 or v % 32 for v in self.input_wh):
+            raise ValueError(f"input_wh must be positive multiples of 32, got {list(self.input_wh)}")
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with the paper's schedule: cosine warm-up from ``warmup_start_lr``, then x``lr_gamma``
+    at each epoch of ``lr_steps``. ``batch_size`` is the global batch (split over processes)."""
+
+    epochs: int = 140
+    batch_size: int = 64
+    lr: float = 1.25e-3
+    weight_decay: float = 1e-5
+    warmup_epochs: int = 5
+    warmup_start_lr: float = 1e-5
+    lr_steps: tuple[int, ...] = (90, 120)
+    lr_gamma: float = 0.1
+    grad_clip_norm: float | None = None
+
+    def __post_init__(self):
+        if self.epochs < 1 or self.batch_size < 1:
+            raise ValueError("epochs and batch_size must be >= 1")
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights. ``htl``: GUP's hierarchical task learning over a ``htl_window``-epoch window;
+    ``branch_weight``: weight of the extra per-branch depth losses (``charm3r_aux``; 0 = off)."""
+
+    htl: bool = True
+    htl_window: int = 5
+    branch_weight: float = 0.0
+
+    def __post_init__(self):
+        if self.htl_window < 3:
+            raise ValueError("htl_window must be >= 3")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """``seed``; ``workers``: data-loader processes; ``amp``: mixed precision (CUDA only);
+    ``checkpoint_every_steps``: also checkpoint inside an epoch (0 = at epoch ends only)."""
+
+    seed: int = 0
+    workers: int = 2
+    amp: bool = True
+    log_every_steps: int = 10
+    checkpoint_every_steps: int = 0
+
+
+@dataclass(frozen=True)
+class TestConfig:
+    """Decoding: ``topk`` peaks per image, detections kept above ``score_threshold``."""
+
+    topk: int = 50
+    score_threshold: float = 0.05
+    batch_size: int = 8
+
+
+@dataclass(frozen=True)
+class Config:
+    data: DataConfig = field(default_factory=DataConfig)
+    model: DetectorConfig = field(default_factory=DetectorConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    targets: TargetConfig = field(default_factory=TargetConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    train: RunConfig = field(default_factory=RunConfig)
+    test: TestConfig = field(default_factory=TestConfig)
+
+    def to_dict(self) -> dict:
+        def plain(v):
+            if isinstance(v, tuple):
+                return [plain(x) for x in v]
+            return v
+        return {f.name: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, f.name)).items()}
+                for f in dataclasses.fields(self)}
+
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(self.to_dict(), sort_keys=False)
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def _coerce(value, tp, where: str):
+    """``value`` checked (and converted: list -> tuple, int -> float) against the annotation ``tp``."""
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(tp)
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        for a in args:
+            if a is type(None):
+                continue
+            try:
+                return _coerce(value, a, where)
+            except ConfigError as exc:
+                errors.append(exc)
+        raise errors[0]
+    if origin is tuple:
+        args = typing.get_args(tp)
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise ConfigError(f"{where}: unsupported type {_type_name(tp)}")
+
+
+def _build(cls, values: dict, where: str):
+    if not isinstance(values, dict):
+        raise ConfigError(f"{where}: expected a mapping, got {values!r}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in values.items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f" (did you mean {close[0]!r}?)" if close else f" (known: {', '.join(names)})"
+            raise ConfigError(f"{where}: unknown key {key!r}{hint}")
+        tp = hints[key]
+        if dataclasses.is_dataclass(tp):
+            kwargs[key] = _build(tp, value, f"{where}.{key}" if where else key)
+        else:
+            kwargs[key] = _coerce(value, tp, f"{where}.{key}" if where else key)
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where or 'config'}: {exc}") from None
+
+
+def config_from_dict(values: dict, *, source: str = "config") -> Config:
+    try:
+        return _build(Config, values or {}, "")
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+
+
+def apply_overrides(values: dict, overrides: list[str]) -> dict:
+    """Apply ``section.key=value`` strings (values parsed as YAML) to a nested dict (copied)."""
+    import copy
+
+    values = copy.deepcopy(values or {})
+    for item in overrides or []:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.key=value")
+        key, raw = item.split("=", 1)
+        parts = key.strip().split(".")
+        if len(parts) != 2 or not all(parts):
+            raise ConfigError(f"--set {item!r}: the key must be section.key, e.g. model.depth_mode")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: {exc}") from None
+        section = values.setdefault(parts[0], {})
+        if not isinstance(section, dict):
+            raise ConfigError(f"--set {item!r}: {parts[0]} is not a section")
+        section[parts[1]] = value
+    return values
+
+
+def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> Config:
+    """Read a YAML config, apply ``--set`` overrides, validate."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        values = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML: {exc}") from None
+    return config_from_dict(apply_overrides(values, overrides or []), source=str(path))

@@ -1,0 +1,129 @@
+"""Tensors for the network: image normalisation, resizing with the intrinsics, training samples.
+
+Augmentation is drawn from a generator seeded by ``(seed, epoch, index)``, so a sample's augmentation
+does not depend on the number of loader workers or processes, and a resumed run sees the same images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ..data import MultiHeightDataset, Sample
+from ..errors import DataFormatError
+from ..data.augment import AugmentConfig, random_augment, scale_shift_affine, warp_sample
+from ..data.targets import TargetConfig, build_targets
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+
+
+def to_input_tensor(image: np.ndarray) -> torch.Tensor:
+    """``(H, W, 3) uint8`` -> ``(3, H, W)`` float, ImageNet-normalised."""
+    x = (image.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+    return torch.from_numpy(np.ascontiguousarray(x.transpose(2, 0, 1)))
+
+
+def resize_to_input(image: np.ndarray, K: np.ndarray, objects, input_wh):
+    """Resize a whole image to ``input_wh``; returns image, ``K' = A K``, objects and the 2x3 ``A``."""
+    h, w = image.shape[:2]
+    A = scale_shift_affine((w, h), input_wh)
+    if (w, h) == tuple(input_wh):
+        return image, K, objects, A
+    image, K, objects = warp_sample(image, K, objects, A, input_wh)
+    return image, K, objects, A
+
+
+def training_frames(root, heights, *, split: str = "train", base_height_m: float = 1.511,
+                    max_frames: int | None = None, image_set=None) -> list:
+    """The frames of ``split`` at each height (inches), as lazily-loading datasets: those listed in
+    ``image_set`` when given, the first ``max_frames`` only when given."""
+    from ..data import read_image_set
+
+    ids = read_image_set(image_set) if image_set else None
+    out = []
+    for h in heights:
+        ds = MultiHeightDataset(root, split=split, dh_inches=h, base_height_m=base_height_m)
+        if ids is not None:
+            missing = sorted(set(ids) - set(ds.frame_ids))
+            if missing:
+                raise DataFormatError(f"frames {missing[:5]} are not in the {split} split of {root}",
+                                      path=image_set)
+            ds.frame_ids = list(ids)
+        if max_frames is not None:
+            ds.frame_ids = ds.frame_ids[:max_frames]
+        out.append(ds)
+    return out
+
+
+class TrainSet(torch.utils.data.Dataset):
+    """Training samples over several frame datasets. Indexed by ``(epoch, index)`` pairs.
+
+    Each item: ``image (3, H, W)``, ``K (3, 3)`` and ``cam_height`` of the augmented image, and the
+    targets of :func:`~charm3r.data.targets.build_targets` as tensors.
+    """
+
+    def __init__(self, datasets, *, input_wh, augment: AugmentConfig | None, targets: TargetConfig, seed: int):
+        self.datasets = list(datasets)
+        self.offsets = np.cumsum([0] + [len(d) for d in self.datasets])
+        self.input_wh = tuple(input_wh)
+        self.augment, self.targets, self.seed = augment, targets, seed
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def sample(self, index: int) -> Sample:
+        d = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        return self.datasets[d][index - int(self.offsets[d])]
+
+    def __getitem__(self, key):
+        epoch, index = key
+        s = self.sample(index)
+        image, K, objects = s.image, s.calib.K, s.objects
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, epoch, index])
+            image, K, objects = random_augment(rng, image, K, objects, self.augment, self.input_wh)
+        else:
+            image, K, objects, _ = resize_to_input(image, K, objects, self.input_wh)
+        t = build_targets(objects, K, image.shape[:2], self.targets)
+        item = {k: torch.from_numpy(v) for k, v in t.items()}
+        item["image"] = to_input_tensor(image)
+        item["K"] = torch.from_numpy(np.asarray(K, np.float32))
+        item["cam_height"] = torch.tensor(s.cam_height_m, dtype=torch.float32)
+        return item
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """The ``(epoch, index)`` keys one process reads in one epoch, from batch ``start_step`` on.
+
+    The epoch's order is a permutation seeded by ``(seed, epoch)``, padded by wrapping to whole global
+    batches; process ``rank`` of ``world`` takes its slice of each global batch.
+    """
+
+    def __init__(self, n: int, *, batch_size: int, seed: int, epoch: int, rank: int = 0, world: int = 1,
+                 start_step: int = 0):
+        if batch_size % world:
+            raise ValueError(f"batch size {batch_size} is not divisible by the {world} processes")
+        self.n, self.batch, self.seed, self.epoch = n, batch_size, seed, epoch
+        self.rank, self.world, self.start = rank, world, start_step
+
+    @staticmethod
+    def steps_per_epoch(n: int, batch_size: int) -> int:
+        return max(1, -(-n // batch_size))
+
+    def _order(self) -> list[int]:
+        g = torch.Generator().manual_seed(int(self.seed) * 100_003 + int(self.epoch))
+        perm = torch.randperm(self.n, generator=g).tolist()
+        total = self.steps_per_epoch(self.n, self.batch) * self.batch
+        return (perm * (total // self.n + 1))[:total]
+
+    def __iter__(self):
+        order = self._order()
+        local = self.batch // self.world
+        for step in range(self.start, len(order) // self.batch):
+            base = step * self.batch + self.rank * local
+            for i in order[base:base + local]:
+                yield (self.epoch, i)
+
+    def __len__(self) -> int:
+        return (self.steps_per_epoch(self.n, self.batch) - self.start) * (self.batch // self.world)

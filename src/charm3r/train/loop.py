@@ -1,0 +1,289 @@
+"""``charm3r train``: one process on a CPU or GPU, or many under ``torchrun`` (DDP), resumable.
+
+A run folder holds ``config.yaml`` (the validated config), ``log.csv`` (losses, task weights,
+learning rate and speed every ``log_every_steps``), ``last.pt`` (the latest checkpoint, written
+atomically at each epoch end and every ``checkpoint_every_steps``) and, when done, ``model.pt`` (the
+final epoch, as the paper's recipe). ``resume=True`` continues from ``last.pt`` exactly: the data
+order and augmentation are functions of (seed, epoch, index) and the learning rate of the step.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from .._io import atomic_write_bytes, atomic_write_text
+from ..errors import ConfigError
+from ..model import Detector
+from .config import Config, config_from_dict
+from .data import EpochSampler, TrainSet, training_frames
+from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_terms
+
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def resolve_device(name: str = "auto", dist: Dist | None = None) -> torch.device:
+    """``auto``: CUDA when present (one GPU per process under torchrun), else the CPU."""
+    dist = dist or Dist()
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda":
+        if not torch.cuda.is_available():
+            raise ConfigError("--device cuda: no CUDA device is available")
+        return torch.device("cuda", dist.local_rank % torch.cuda.device_count())
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise ConfigError(f"--device {name!r}: not a device (auto, cpu, cuda, cuda:N)") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"--device {name}: no CUDA device is available")
+    return dev
+
+
+def init_distributed(device_name: str = "auto") -> tuple[Dist, torch.device]:
+    """Join the process group that ``torchrun`` describes in the environment (NCCL on GPUs, gloo on CPUs)."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    dist = Dist(rank=int(os.environ.get("RANK", "0")), world=world, local_rank=int(os.environ.get("LOCAL_RANK", "0")))
+    device = resolve_device(device_name, dist)
+    if world > 1 and not torch.distributed.is_initialized():
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        torch.distributed.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return dist, device
+
+
+def learning_rate(cfg, step: int, steps_per_epoch: int) -> float:
+    """Cosine warm-up from ``warmup_start_lr`` to ``lr`` over ``warmup_epochs``, then step decay."""
+    o = cfg.optim
+    epoch_f = step / steps_per_epoch
+    if epoch_f < o.warmup_epochs:
+        return o.warmup_start_lr + (o.lr - o.warmup_start_lr) * (1 - math.cos(math.pi * epoch_f / o.warmup_epochs)) / 2
+    epoch = step // steps_per_epoch
+    return o.lr * o.lr_gamma ** sum(epoch >= s for s in o.lr_steps)
+
+
+def build_optimizer(model: torch.nn.Module, cfg) -> torch.optim.Optimizer:
+    """Adam; weight decay on weights, none on biases and norm parameters."""
+    decay, no_decay = [], []
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            (no_decay if p.ndim <= 1 else decay).append(p)
+    return torch.optim.Adam([{"params": decay, "weight_decay": cfg.optim.weight_decay},
+                             {"params": no_decay, "weight_decay": 0.0}], lr=cfg.optim.lr)
+
+
+def _save(path: Path, obj) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_checkpoint(path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"checkpoint not found: {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file
+        raise ConfigError(f"{path}: not a charm3r checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
+        raise ConfigError(f"{path}: not a charm3r checkpoint")
+    return ckpt
+
+
+def model_from_checkpoint(path, device="cpu") -> tuple[Detector, Config]:
+    ckpt = load_checkpoint(path)
+    cfg = config_from_dict(ckpt["config"], source=str(path))
+    model = Detector(config=cfg.model)
+    model.load_state_dict(ckpt["model"])
+    return model.to(device).eval(), cfg
+
+
+def _log_rows(path: Path, keep_until_step: int) -> list[dict]:
+    if not path.is_file():
+        return []
+    with open(path, newline="") as f:
+        return [r for r in csv.DictReader(f) if int(r["step"]) <= keep_until_step]
+
+
+def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", progress: bool = True,
+          on_step=None, on_end=None, max_epochs: int | None = None) -> Path:
+    """Train ``cfg`` into ``out_dir``; returns the path of ``model.pt``.
+
+    ``on_step(step)`` is called after each optimiser step (tests use it to interrupt a run),
+    ``on_end(model)`` in every process at the end;
+    ``max_epochs`` stops early after that many epochs (the checkpoint stays resumable).
+    """
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    dist, dev = init_distributed(device)
+    last = out / "last.pt"
+    final = out / "model.pt"
+    ckpt = None
+    if last.exists():
+        if not resume:
+            raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
+        ckpt = load_checkpoint(last)
+        if ckpt["config"] != cfg.to_dict():
+            old = config_from_dict(ckpt["config"], source=str(last)).to_dict()
+            diff = [f"{s}.{k}" for s in old for k in old[s] if old[s][k] != cfg.to_dict()[s][k]]
+            raise ConfigError(f"{last}: the run was started with another config (differs in {', '.join(diff)})")
+    if dist.main:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "config.yaml", cfg.to_yaml())
+
+    torch.manual_seed(cfg.train.seed)
+    model = Detector(config=cfg.model).to(dev)
+    if dist.world > 1 and dev.type == "cuda":  # batch statistics over all GPUs (no CPU kernel for this)
+        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
+    optimizer = build_optimizer(model, cfg)
+    use_amp = cfg.train.amp and dev.type == "cuda"
+    scaler = torch.amp.GradScaler("cuda", enabled=use_amp)
+    weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window)
+               if cfg.loss.htl else ConstantWeights())
+
+    frames = training_frames(cfg.data.root, cfg.data.train_heights, split=cfg.data.split,
+                             base_height_m=cfg.data.base_height_m, max_frames=cfg.data.max_frames,
+                             image_set=cfg.data.image_set)
+    dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
+                       seed=cfg.train.seed)
+    steps_per_epoch = EpochSampler.steps_per_epoch(len(dataset), cfg.optim.batch_size)
+
+    epoch, step_in_epoch, sums, counts = 0, 0, {k: 0.0 for k in TERMS}, 0
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scaler.load_state_dict(ckpt["scaler"])
+        weights.load_state_dict(ckpt["task_weights"])
+        epoch, step_in_epoch = ckpt["epoch"], ckpt["step_in_epoch"]
+        sums, counts = dict(ckpt["loss_sums"]), ckpt["loss_count"]
+    step = epoch * steps_per_epoch + step_in_epoch
+    log_path = out / "log.csv"
+    log_rows = _log_rows(log_path, step) if dist.main else []
+
+    net = model
+    if dist.world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    def checkpoint(done_epoch: int, done_steps: int):
+        if not dist.main:
+            return
+        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(), "model": model.state_dict(),
+                     "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
+                     "task_weights": weights.state_dict(), "epoch": done_epoch, "step_in_epoch": done_steps,
+                     "loss_sums": sums, "loss_count": counts})
+        _write_log(log_path, log_rows)
+
+    end_epoch = cfg.optim.epochs if max_epochs is None else min(cfg.optim.epochs, max_epochs)
+    total = cfg.optim.epochs * steps_per_epoch
+    bar = tqdm(total=total, initial=step, desc="train", unit="step", disable=not (progress and dist.main),
+               dynamic_ncols=True)
+    while epoch < end_epoch:
+        sampler = EpochSampler(len(dataset), batch_size=cfg.optim.batch_size, seed=cfg.train.seed, epoch=epoch,
+                               rank=dist.rank, world=dist.world, start_step=step_in_epoch)
+        loader = torch.utils.data.DataLoader(dataset, batch_size=cfg.optim.batch_size // dist.world,
+                                             sampler=sampler, num_workers=cfg.train.workers,
+                                             pin_memory=dev.type == "cuda", drop_last=False,
+                                             persistent_workers=False)
+        net.train()
+        t0, seen = time.perf_counter(), 0
+        for batch in loader:
+            batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+            lr = learning_rate(cfg, step, steps_per_epoch)
+            for g in optimizer.param_groups:
+                g["lr"] = lr
+            boxes, cls, mask = gather_rois(batch)
+            if boxes.shape[0] == 0:  # keep every parameter in the graph; the ROI losses are zeroed
+                H, W = batch["image"].shape[-2:]
+                boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=dev)
+                cls = torch.zeros(1, dtype=torch.long, device=dev)
+            with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
+                out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"])
+            terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight)
+            loss = sum(weights.weights[k] * terms[k] for k in TERMS)
+            optimizer.zero_grad(set_to_none=True)
+            scaler.scale(loss).backward()
+            if cfg.optim.grad_clip_norm:
+                scaler.unscale_(optimizer)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+            scaler.step(optimizer)
+            scaler.update()
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"loss is {float(loss)} at step {step}: {({k: float(v) for k, v in terms.items()})}")
+            for k in TERMS:
+                sums[k] += float(terms[k].detach())
+            counts += 1
+            step += 1
+            step_in_epoch += 1
+            seen += batch["image"].shape[0] * dist.world
+            bar.update(1)
+            if dist.main and (step % cfg.train.log_every_steps == 0 or step_in_epoch == steps_per_epoch):
+                rate = seen / max(time.perf_counter() - t0, 1e-9)
+                row = {"epoch": epoch, "step": step, "lr": f"{lr:.6g}", "loss": f"{float(loss.detach()):.5f}",
+                       **{k: f"{float(terms[k].detach()):.5f}" for k in TERMS},
+                       **{f"w_{k}": f"{weights.weights[k]:.4f}" for k in TERMS}, "images_per_s": f"{rate:.2f}"}
+                log_rows.append(row)
+                bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
+            if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
+                    and step_in_epoch < steps_per_epoch:
+                checkpoint(epoch, step_in_epoch)
+            if on_step is not None:
+                on_step(step)
+        means = _epoch_means(sums, counts, dist, dev)
+        weights.end_epoch(epoch, means)
+        epoch, step_in_epoch, sums, counts = epoch + 1, 0, {k: 0.0 for k in TERMS}, 0
+        checkpoint(epoch, 0)
+    bar.close()
+    if dist.world > 1:
+        # DDP keeps parameters equal; BatchNorm running statistics are rank 0's from the next forward
+        # on, so hand them over now and every process ends with the weights that are saved
+        for buf in model.buffers():
+            torch.distributed.broadcast(buf, 0)
+    if epoch >= cfg.optim.epochs and dist.main:
+        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(), "model": model.state_dict(),
+                      "epoch": epoch})
+    if on_end is not None:
+        on_end(model)
+    if dist.world > 1:
+        torch.distributed.barrier()
+    return final
+
+
+def _epoch_means(sums: dict, count: int, dist: Dist, dev) -> dict:
+    vals = torch.tensor([sums[k] for k in TERMS] + [float(count)], dtype=torch.float64)
+    if dist.world > 1:
+        if dev.type == "cuda":
+            vals = vals.to(dev)
+        torch.distributed.all_reduce(vals)
+        vals = vals.cpu()
+    n = max(float(vals[-1]), 1.0)
+    return {k: float(v) / n for k, v in zip(TERMS, vals[:-1])}
+
+
+def _write_log(path: Path, rows: list[dict]) -> None:
+    if not rows:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())

@@ -1,0 +1,160 @@
+"""Peak decoding, detections back to KITTI objects, and the ``charm3r test`` / ``predict`` commands."""
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from charm3r.cli import main
+from charm3r.data import MultiHeightDataset, Object3D, read_label
+from charm3r.geometry import box3d_center, project_points
+from charm3r.model.decode import decode_heading, decode_peaks
+from charm3r.train import detections_to_objects
+from charm3r.train.data import resize_to_input
+
+from test_train import REPO, tiny_overrides
+
+
+def test_decode_peaks_finds_the_planted_boxes():
+    heat = torch.full((1, 3, 12, 20), -8.0)
+    off = torch.zeros(1, 2, 12, 20)
+    size = torch.zeros(1, 2, 12, 20)  # log of the size in cells
+    # a Car peak at cell (x=5, y=4) with offset (0.25, 0.5) and size 8 x 4 cells; its neighbour is lower
+    heat[0, 0, 4, 5], heat[0, 0, 4, 6] = 2.0, 1.0
+    off[0, :, 4, 5] = torch.tensor([0.25, 0.5])
+    size[0, :, 4, 5] = torch.log(torch.tensor([8.0, 4.0]))
+    heat[0, 2, 10, 15] = 0.0  # a Cyclist peak
+    scores, cls, boxes = decode_peaks(heat, off, size, topk=3, stride=4, image_wh=(80, 48))
+    assert scores[0, 0] == pytest.approx(torch.sigmoid(torch.tensor(2.0)).item())
+    assert cls[0, :2].tolist() == [0, 2]
+    cx, cy = (5 + 0.25) * 4, (4 + 0.5) * 4
+    torch.testing.assert_close(boxes[0, 0], torch.tensor([cx - 16, cy - 8, cx + 16, cy + 8]))
+    assert scores[0, 2] < 0.01  # the lower neighbour of the Car peak was suppressed by the max-pool
+
+
+def test_decode_heading_inverts_the_bin_coding():
+    from charm3r.geometry import heading_bin
+
+    alpha = torch.tensor([-3.0, -1.2, 0.0, 0.4, 2.9])
+    k, res = heading_bin(alpha)
+    h = torch.zeros(5, 24)
+    h[torch.arange(5), k] = 5.0
+    h[torch.arange(5), 12 + k] = res
+    torch.testing.assert_close(decode_heading(h), alpha)
+
+
+def test_detections_to_objects_reproduces_the_gt(small_dataset):
+    root, _ = small_dataset
+    s = MultiHeightDataset(root, split="val", dh_inches=30)[0]
+    gt = [o for o in s.objects if o.cls in ("Car", "Pedestrian", "Cyclist")]
+    # the network sees a resized image: 320 x 128 with K' = A K
+    image, K_in, objs_in, A = resize_to_input(s.image, s.camera.K, gt, (320, 128))
+    uv = np.stack([project_points(box3d_center(o.location, o.dims_hwl), K_in) for o in gt])
+    det = {"cls": torch.tensor([("Car", "Pedestrian", "Cyclist").index(o.cls) for o in gt]),
+           "score": torch.full((len(gt),), 0.9), "box2d": torch.tensor(np.stack([o.box2d for o in objs_in])),
+           "uv_c": torch.tensor(uv), "z": torch.tensor([o.location[2] for o in gt]),
+           "dims_hwl": torch.tensor(np.stack([o.dims_hwl for o in gt])), "alpha": torch.tensor([o.alpha for o in gt])}
+    out = detections_to_objects(det, K_in, A, (s.image.shape[1], s.image.shape[0]))
+    for o, g in zip(out, gt):
+        assert o.cls == g.cls
+        np.testing.assert_allclose(o.location, g.location, atol=1e-6)
+        W, H = s.image.shape[1], s.image.shape[0]
+        if g.box2d[0] > 1 and g.box2d[1] > 1 and g.box2d[2] < W - 2 and g.box2d[3] < H - 2:
+            # (boxes at the border were clipped at the resized image's first pixel centre)
+            np.testing.assert_allclose(o.box2d, g.box2d, atol=1e-6)
+        d = (o.rotation_y - g.rotation_y + math.pi) % (2 * math.pi) - math.pi
+        assert abs(d) < 2e-4  # labels store alpha and ry to 4 decimals
+
+
+@pytest.fixture(scope="module")
+def checkpoint(small_dataset, tmp_path_factory):
+    from charm3r.train import load_config, train
+
+    root, _ = small_dataset
+    out = tmp_path_factory.mktemp("ckpt")
+    cfg = load_config(REPO / "configs" / "cpu.yaml", tiny_overrides(root, **{"optim.epochs": 1, "test.score_threshold": 0.0}))
+    return train(cfg, out, progress=False)
+
+
+def test_test_command_writes_16_field_predictions_and_metrics(small_dataset, checkpoint, tmp_path, capsys):
+    root, _ = small_dataset
+    assert main(["test", str(checkpoint), "--data", str(root), "--height=-27", "--out", str(tmp_path), "--quiet"]) == 0
+    ds = MultiHeightDataset(root, split="val", dh_inches=-27)
+    files = sorted(p.stem for p in (tmp_path / "data").glob("*.txt"))
+    assert files == sorted(ds.frame_ids)
+    preds = read_label(tmp_path / "data" / f"{files[0]}.txt", with_score=True)
+    assert len(preds) == 50  # top-50 peaks, nothing dropped at threshold 0
+    assert all(len(o.to_line().split()) == 16 for o in preds)
+    import json
+
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    assert doc["dh_inches"] == -27 and doc["frames"] == len(ds)
+    assert doc["cam_height_m"] == pytest.approx(1.511 - 27 * 0.0254, abs=1e-3)
+    assert set(doc["results"]) == {"Car", "Pedestrian", "Cyclist"} and "mde_reg" in doc
+    assert "Car" in capsys.readouterr().out
+
+
+def _predict_inputs(small_dataset, tmp_path):
+    root, _ = small_dataset
+    base = root / "height0" / "validation"
+    images, calibs = tmp_path / "images", tmp_path / "calib"
+    shutil.copytree(base / "image", images)
+    shutil.copytree(base / "calib", calibs)
+    return images, calibs
+
+
+def test_predict_on_a_folder(small_dataset, checkpoint, tmp_path):
+    images, calibs = _predict_inputs(small_dataset, tmp_path)
+    out = tmp_path / "out"
+    assert main(["predict", str(checkpoint), "--images", str(images), "--calib", str(calibs), "--out", str(out),
+                 "--draw", "--score-threshold", "0", "--quiet"]) == 0
+    stems = sorted(p.stem for p in images.iterdir())
+    assert sorted(p.stem for p in (out / "data").glob("*.txt")) == stems
+    assert sorted(p.stem for p in (out / "draw").glob("*.png")) == stems
+    # one calib for all images, and a camera height given on the command line
+    one = next(calibs.iterdir())
+    out2 = tmp_path / "out2"
+    assert main(["predict", str(checkpoint), "--images", str(images), "--calib", str(one), "--camera-height", "2.2",
+                 "--out", str(out2), "--score-threshold", "0", "--quiet"]) == 0
+    a = read_label(out / "data" / f"{stems[0]}.txt", with_score=True)
+    b = read_label(out2 / "data" / f"{stems[0]}.txt", with_score=True)
+    assert len(a) == len(b) == 50
+
+
+@pytest.mark.parametrize("case", ["missing_calib", "malformed_calib", "unreadable_image", "bad_height",
+                                  "no_height_in_calib", "empty_folder"])
+def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path, capsys, case):
+    images, calibs = _predict_inputs(small_dataset, tmp_path)
+    stems = sorted(p.stem for p in images.iterdir())
+    extra, expect = [], None
+    if case == "missing_calib":
+        (calibs / f"{stems[1]}.txt").unlink()
+        expect = f"{stems[1]}.txt: no calib for image {stems[1]}"
+    elif case == "malformed_calib":
+        lines = (calibs / f"{stems[0]}.txt").read_text().splitlines()
+        lines[2] = "P2: 1 2 3"
+        (calibs / f"{stems[0]}.txt").write_text("\n".join(lines) + "\n")
+        expect = f"{stems[0]}.txt:3:"
+    elif case == "unreadable_image":
+        bad = images / "zzz_broken.png"
+        bad.write_bytes(b"not a png at all")
+        shutil.copy(calibs / f"{stems[0]}.txt", calibs / "zzz_broken.txt")
+        expect = "zzz_broken.png: unreadable image"
+    elif case == "bad_height":
+        extra, expect = ["--camera-height", "-1"], "--camera-height must be > 0"
+    elif case == "no_height_in_calib":
+        p = calibs / f"{stems[0]}.txt"
+        p.write_text("".join(line + "\n" for line in p.read_text().splitlines() if not line.startswith("gd_to_cam")))
+        expect = "has no gd_to_cam line"
+    elif case == "empty_folder":
+        shutil.rmtree(images)
+        images.mkdir()
+        expect = "no images"
+    out = tmp_path / "out"
+    rc = main(["predict", str(checkpoint), "--images", str(images), "--calib", str(calibs), "--out", str(out),
+               "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert rc == 2 and expect in err, err
+    assert not (out / "data").exists()  # nothing predicted: no half-done output
