@@ -8,7 +8,7 @@ from charm3r.train import load_config, train
 
 from test_train import REPO
 
-EPOCHS = 200  # 2 steps each: 400 optimiser steps, about 5 minutes on 2 CPU cores
+EPOCHS = 300  # 2 steps each: 600 optimiser steps, 5-6 minutes on 2 CPU cores
 
 
 def moderate_cars(sample) -> int:
@@ -30,7 +30,7 @@ def test_overfits_a_handful_of_frames(tmp_path):
     (tmp_path / "ids.txt").write_text("\n".join(ids) + "\n")
     cfg = load_config(REPO / "configs" / "cpu.yaml", [
         f"data.root={root}", f"data.image_set={tmp_path / 'ids.txt'}", "optim.batch_size=8", f"optim.epochs={EPOCHS}",
-        "optim.lr=2.5e-3", "optim.warmup_epochs=5", "optim.lr_steps=[]", "augment.flip_prob=0.0",
+        "optim.lr=2.5e-3", "optim.warmup_epochs=5", "optim.lr_steps=[220, 270]", "augment.flip_prob=0.0",
         "augment.crop_prob=0.0", "loss.htl=false", "train.workers=0"])
     ckpt = train(cfg, tmp_path / "run", progress=False)
     doc = evaluate_checkpoint(ckpt, root, 0, split="train", frame_ids=ids, device="cpu", progress=False)

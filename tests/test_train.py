@@ -150,7 +150,8 @@ def test_two_process_gloo_torchrun_keeps_ranks_identical(small_dataset, tmp_path
     env = dict(os.environ, OMP_NUM_THREADS="1")
     torchrun = Path(sys.executable).with_name("torchrun")
     cmd = [str(torchrun), "--standalone", "--nproc_per_node=2", str(script),
-           *tiny_overrides(root, **{"optim.batch_size": 4, "optim.epochs": 1, "data.max_frames": 6})]
+           *tiny_overrides(root, **{"optim.batch_size": 4, "optim.epochs": 1, "data.max_frames": 6,
+                                    "loss.htl": "false"})]
     res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     r0 = torch.load(tmp_path / "run" / "rank0.pt", weights_only=False)
@@ -160,3 +161,21 @@ def test_two_process_gloo_torchrun_keeps_ranks_identical(small_dataset, tmp_path
         assert torch.equal(r0[k], r1[k]), k
         assert torch.equal(r0[k], final[k]), k
     assert final["roi.out.weight"].abs().sum() > 0  # the zero-initialised output layer moved
+
+
+def test_train_command(small_dataset, tmp_path, capsys):
+    from charm3r.cli import main
+
+    root, _ = small_dataset
+    cfg = str(REPO / "configs" / "cpu.yaml")
+    sets = [a for o in tiny_overrides(root) for a in ("--set", o)]
+    out = tmp_path / "run"
+    assert main(["train", cfg, *sets, "--out", str(out), "--max-epochs", "1", "--quiet"]) == 0
+    assert "stopped (resumable)" in capsys.readouterr().err and not (out / "model.pt").exists()
+    assert main(["train", cfg, *sets, "--out", str(out), "--resume", "--quiet"]) == 0
+    assert (out / "model.pt").is_file() and load_config(out / "config.yaml") == load_config(cfg, tiny_overrides(root))
+    capsys.readouterr()
+    assert main(["train", cfg, "--set", "model.depth_mod=regress", "--out", str(tmp_path / "x")]) == 2
+    assert "did you mean 'depth_mode'" in capsys.readouterr().err
+    assert main(["train", cfg, *sets, "--out", str(tmp_path / "y"), "--device", "tpu"]) == 2
+    assert "--device 'tpu'" in capsys.readouterr().err

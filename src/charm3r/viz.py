@@ -58,7 +58,7 @@ def draw_scene(image: np.ndarray, camera: Camera, groups: dict[str, list[Object3
     ax_bev.set_xlabel("x (m)")
     ax_bev.set_ylabel("z (m)")
     ax_bev.grid(alpha=0.3)
-    if groups:
+    if ax_bev.get_legend_handles_labels()[0]:
         ax_bev.legend(loc="upper right", fontsize=8)
     if title:
         fig.suptitle(title)
