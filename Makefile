@@ -21,7 +21,7 @@ demo: $(STAMP)
 	mkdir -p runs/demo
 	for h in -27 0 30; do $(BIN)/charm3r show $(DEMO_DIR) --split val --height $$h --index 0 \
 		--out runs/demo/show_val0_h$$h.png; done
-	@echo "demo pictures: runs/demo/show_val0_h{-27,0,30}.png"
+	$(BIN)/charm3r sweep configs/studies/demo.yaml --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -112,6 +112,15 @@ def _cmd_predict(args) -> int:
     return 0
 
 
+def _cmd_sweep(args) -> int:
+    from .study.sweep import run_sweep
+
+    out = run_sweep(args.study, args.out, device=args.device, progress=not args.quiet)
+    print((out / "table.md").read_text())
+    print(f"results: {out / 'results.csv'}; plots: {out / 'mde.png'}, {out / 'ap3d_70.png'}, {out / 'ap3d_50.png'}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="charm3r", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -186,6 +195,13 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--device", default="auto")
     pr.add_argument("--quiet", action="store_true")
     pr.set_defaults(func=_cmd_predict)
+
+    sw = sub.add_parser("sweep", help="the height study: train each method, test it at every height, report")
+    sw.add_argument("study", help="study file, e.g. configs/studies/demo.yaml")
+    sw.add_argument("--out", default=None, help="run folder (default runs/<study name>); resumable")
+    sw.add_argument("--device", default="auto")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=_cmd_sweep)
     return p
 
 

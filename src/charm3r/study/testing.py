@@ -56,6 +56,7 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     if out_dir is not None:
         write_predictions(Path(out_dir) / "data", zip(ids, pred))
     doc = evaluate(gt, pred, metric=metric, iou=iou)
+    doc["car_moderate"] = headline_metrics(gt, pred, metric=metric)
     doc.update(frames=len(ids), dh_inches=dh_inches, split=split,
                cam_height_m=float(sum(heights) / max(len(heights), 1)))
     if fused:
@@ -64,6 +65,15 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     if out_dir is not None:
         atomic_write_json(Path(out_dir) / "metrics.json", doc)
     return doc
+
+
+def headline_metrics(gt, pred, *, metric: str = "ap40") -> dict:
+    """The study's Car Moderate numbers (percent): AP3D at IoU 0.7 and 0.5, AP BEV and AP 2D at 0.7."""
+    from ..eval import KittiEvaluator
+
+    ev = KittiEvaluator(gt, pred)
+    return {"ap3d_70": ev.ap("Car", "3d", 1, 0.7, ap=metric), "ap3d_50": ev.ap("Car", "3d", 1, 0.5, ap=metric),
+            "apbev_70": ev.ap("Car", "bev", 1, 0.7, ap=metric), "ap2d_70": ev.ap("Car", "2d", 1, 0.7, ap=metric)}
 
 
 def _with_depth(objects, z):
