@@ -208,3 +208,23 @@ def test_plucker_rays_are_unit_directions_with_orthogonal_moments():
     r2 = plucker_rays(K, 3.2, (192, 448))
     np.testing.assert_allclose(r2[3:], 2 * m, atol=1e-12)
     np.testing.assert_allclose(m[:, 150, 300], np.cross([0.0, -1.6, 0.0], d[:, 150, 300]), atol=1e-12)
+
+
+def test_unidrive_row_map():
+    from charm3r.geometry import unidrive_source_row
+
+    fy, cy, hs, ht, D = 353.9, 80.0, 1.511, 2.273, 20.0
+    v = np.linspace(0, 191, 400)
+    np.testing.assert_allclose(unidrive_source_row(v, fy, cy, hs, hs, D), v)  # no height change: identity
+    rows = unidrive_source_row(v, fy, cy, hs, ht, D)
+    assert np.all(np.diff(rows) > 0)  # increasing, so boxes keep their order
+    # a ground point nearer than D: its source-height row maps onto its target-height row exactly
+    for z in (4.0, 10.0, 19.0):
+        np.testing.assert_allclose(unidrive_source_row(cy + fy * hs / z, fy, cy, hs, ht, D), cy + fy * ht / z)
+    # any point at distance D (above the ground too) moves by fy dH / D; the map is continuous there
+    for y in (-1.0, 0.0, 1.0):
+        v_src = cy + fy * y / D
+        np.testing.assert_allclose(unidrive_source_row(v_src, fy, cy, hs, ht, D), v_src + fy * (ht - hs) / D)
+    b = cy + fy * hs / D
+    np.testing.assert_allclose(unidrive_source_row(b - 1e-9, fy, cy, hs, ht, D),
+                               unidrive_source_row(b + 1e-9, fy, cy, hs, ht, D), atol=1e-6)

@@ -158,3 +158,13 @@ def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path
     err = capsys.readouterr().err
     assert rc == 2 and expect in err, err
     assert not (out / "data").exists()  # nothing predicted: no half-done output
+
+
+def test_offline_merge_with_itself_changes_nothing(small_dataset, checkpoint, tmp_path):
+    from charm3r.study import evaluate_checkpoint
+
+    root, _ = small_dataset
+    evaluate_checkpoint(checkpoint, root, 0, tmp_path / "a", device="cpu", progress=False)
+    evaluate_checkpoint(checkpoint, root, 0, tmp_path / "b", device="cpu", progress=False, merge_with=checkpoint)
+    files = sorted((tmp_path / "a" / "data").iterdir())
+    assert files and all(f.read_text() == (tmp_path / "b" / "data" / f.name).read_text() for f in files)

@@ -7,7 +7,8 @@ import pytest
 import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
-from charm3r.study.sweep import Study, plan, run_sweep, table_md
+from charm3r.study.report import table_md
+from charm3r.study.sweep import Study, plan, run_sweep
 
 from test_train import REPO, tiny_overrides
 
@@ -25,6 +26,10 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
     names = [(m.name, m.train_heights, m.test_heights) for m in plan(study)]
     assert names == [("source-s0", (0,), (-27, 0, 30)), ("oracle-s0-h-27", (-27,), (-27,)),
                      ("oracle-s0-h30", (30,), (30,)), ("augment-s0", (-27, 0), (-27, 0, 30))]
+    merged = plan(Study.load(write_study(tmp_path / "m.yaml", root, ("charm3r", "offline_merge"))))
+    assert [(m.name, m.test_heights, m.base, m.merge) for m in merged] == [
+        ("source-s0", (), None, None), ("ground-s0", (), None, None), ("charm3r-s0", (-27, 0, 30), None, None),
+        ("offline_merge-s0", (-27, 0, 30), "source-s0", "ground-s0")]
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"data: {root}\nconfig: configs/cpu.yaml\nmethods: [sauce]\n")
     with pytest.raises(ConfigError, match="unknown method 'sauce'"):
@@ -36,7 +41,7 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
 
 def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monkeypatch):
     root, _ = small_dataset
-    study = write_study(tmp_path / "tiny.yaml", root)
+    study = write_study(tmp_path / "tiny.yaml", root, ("source", "charm3r", "unidrive", "unidrive_pp"))
     a = run_sweep(study, tmp_path / "a", device="cpu", progress=False)
 
     real_train, real_eval = train_pkg.train, testing.evaluate_checkpoint
@@ -66,12 +71,25 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     b = run_sweep(study, tmp_path / "b", device="cpu", progress=False)
     assert (a / "results.csv").read_text() == (b / "results.csv").read_text()
     rows = list(csv.DictReader(open(a / "results.csv")))
-    assert [(r["method"], r["dh_inches"]) for r in rows] == [(m, h) for m in ("source", "charm3r")
+    assert [(r["method"], r["dh_inches"]) for r in rows] == [(m, h) for m in ("source", "charm3r", "unidrive",
+                                                                              "unidrive_pp")
                                                              for h in ("-27", "0", "30")]
+    # UniDrive leaves the image alone at the source height: the same numbers as Source there
+    by = {(r["method"], r["dh_inches"]): r for r in rows}
+    assert {k: v for k, v in by["unidrive", "0"].items() if k != "method"} == \
+        {k: v for k, v in by["source", "0"].items() if k != "method"}
+    import json
+
+    tuned = json.loads((a / "models" / "unidrive_pp-s0" / "distance.json").read_text())
+    assert tuned["calibration_heights"] == [30]  # training-split frames only: no test frame is used
     assert all(r["mde_reg"] == "" for r in rows if r["method"] == "source")
     assert all(r["mde_reg"] != "" for r in rows if r["method"] == "charm3r")
-    for f in ("table.md", "mde.png", "ap3d_70.png", "ap3d_50.png"):
-        assert (a / f).is_file()
+    for f in ("table.md", "error_analysis.md", "mde.png", "ap3d_70.png", "ap3d_50.png", "ap_by_distance.png",
+              "ap_by_iou.png", "qualitative_h30.png"):
+        assert (a / f).is_file(), f
+    assert not (a / "ablation.md").exists()  # no ablation variant in this study
+    ea = (a / "error_analysis.md").read_text()
+    assert "| none |" in ea and "| x+y+z+l+w+h+ry |" in ea
 
 
 def test_table_takes_the_median_over_seeds():

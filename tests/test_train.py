@@ -70,6 +70,10 @@ def test_sampler_shards_and_skips():
         assert ranks[0][2 * step:2 * step + 2] + ranks[1][2 * step:2 * step + 2] == full[4 * step:4 * step + 4]
     assert list(EpochSampler(10, batch_size=4, seed=3, epoch=2, start_step=1)) == full[4:]
     assert full != list(EpochSampler(10, batch_size=4, seed=3, epoch=3))
+    from charm3r.train.data import RunSampler
+
+    run = list(RunSampler(10, batch_size=4, seed=3, first_epoch=2, end_epoch=4, start_step=1))
+    assert run == full[4:] + list(EpochSampler(10, batch_size=4, seed=3, epoch=3))
 
 
 def test_learning_rate_schedule():

@@ -29,6 +29,7 @@ from .ground import (
     ground_disparity_lemma2,
     ground_depth_pitch,
     pixel_shift_for_height_change,
+    unidrive_source_row,
 )
 from ._backend import wrap_angle
 

@@ -68,3 +68,19 @@ def ground_disparity_lemma2(v, fy, cy, cam_height_m, b2=0.0):
     Finite (zero) at the horizon row, where the depth itself is infinite, so gradients stay finite.
     """
     return (v - cy) / (fy * (cam_height_m - b2))
+
+
+def unidrive_source_row(v, fy, cy, src_height_m, tgt_height_m, distance_m):
+    """Row of the target image that UniDrive's warp samples for row ``v`` of the virtual source image.
+
+    UniDrive (Li et al.) maps an image taken at ``tgt_height_m`` to the source height assuming every
+    pixel lies at a fixed distance ``D``: the row moves by ``fy dH / D`` (``dH = tgt - src``). Rows
+    whose ground point is nearer than ``D`` (``v - cy > fy H_src / D``) are taken as ground, whose
+    row scales about the horizon by ``H_tgt / H_src`` (Lemma 2). The two agree at that boundary, so
+    the map is continuous and increasing in ``v``.
+    """
+    v = B.asarray(v)
+    rel = v - cy
+    far = v + fy * (tgt_height_m - src_height_m) / distance_m
+    ground = cy + rel * (tgt_height_m / src_height_m)
+    return B.where(rel > fy * src_height_m / distance_m, ground, far)

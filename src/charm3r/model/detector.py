@@ -116,6 +116,12 @@ class Detector(nn.Module):
         return out
 
     @torch.no_grad()
+    def heads_on(self, images, K, cam_height_m, rois, cls_idx) -> dict:
+        """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections)."""
+        feat = self.forward_features(images, K, cam_height_m)
+        return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())
+
+    @torch.no_grad()
     def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
         """Detections of each image, in input-image pixels and camera-frame metres.
 

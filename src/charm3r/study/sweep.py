@@ -8,6 +8,9 @@ A study file::
     methods: [source, charm3r]   # names from METHODS
     seeds: [0]
     test_heights: all            # or a list of inches; "all" = every validation height of the data
+    generate:                    # optional: render the dataset first (charm3r generate's settings)
+      train_scenes: 200
+      train_heights: [-27, 0, 30]
 
 The run folder holds ``models/<method>-s<seed>[-h<dh>]/`` (training runs, resumable),
 ``tests/<model>/height<dh>/metrics.json`` and the report. Work already done is skipped, so a killed
@@ -45,7 +48,12 @@ METHODS = {
     "no_relu": (["model.depth_mode=charm3r", "model.ground_relu=false"], None, False),
     "sum": (["model.depth_mode=charm3r", "model.alpha_mode=sum"], None, False),
 }
-FUSED = {"charm3r", "charm3r_official", "charm3r_aux", "learned", "no_relu", "sum"}
+# test-time methods on the Source model's weights
+WARPED = {"unidrive": "fixed", "unidrive_pp": "tuned"}
+# the offline merge (Table 6): the Source and ground-only models' depths averaged on Source's detections
+MERGED = {"offline_merge": ("source", "ground")}
+FUSED = {"charm3r", "charm3r_official", "charm3r_aux", "learned", "no_relu", "sum", "offline_merge"}
+ALL_METHODS = (*METHODS, *WARPED, *MERGED)
 ORACLE_HEIGHTS = (-27, 30)
 RESULT_COLUMNS = ("method", "seed", "dh_inches", "ap3d_70", "ap3d_50", "apbev_70", "ap2d_70", "mde_mean",
                   "mde_median", "mde_reg", "mde_ground")
@@ -59,6 +67,7 @@ class Study:
     seeds: tuple[int, ...] = (0,)
     test_heights: tuple[int, ...] | str = "all"
     overrides: tuple[str, ...] = ()
+    generate: dict | None = None
     source: str = "study"
 
     @classmethod
@@ -67,7 +76,7 @@ class Study:
         if not path.is_file():
             raise ConfigError(f"study file not found: {path}")
         doc = yaml.safe_load(path.read_text()) or {}
-        known = {"data", "config", "set", "methods", "seeds", "test_heights"}
+        known = {"data", "config", "set", "methods", "seeds", "test_heights", "generate"}
         unknown = sorted(set(doc) - known)
         if unknown:
             raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
@@ -75,19 +84,35 @@ class Study:
             if key not in doc:
                 raise ConfigError(f"{path}: missing key {key!r}")
         methods = tuple(doc["methods"])
-        bad = [m for m in methods if m not in METHODS]
+        bad = [m for m in methods if m not in ALL_METHODS]
         if bad:
-            raise ConfigError(f"{path}: unknown method {bad[0]!r} (known: {', '.join(METHODS)})")
+            raise ConfigError(f"{path}: unknown method {bad[0]!r} (known: {', '.join(ALL_METHODS)})")
         heights = doc.get("test_heights", "all")
         if heights != "all" and not (isinstance(heights, list) and all(isinstance(h, int) for h in heights)):
             raise ConfigError(f"{path}: test_heights must be 'all' or a list of inches, got {heights!r}")
+        gen = doc.get("generate")
+        if gen is not None:
+            from ..synth import GenerateConfig
+
+            if not isinstance(gen, dict):
+                raise ConfigError(f"{path}: generate must be a mapping of charm3r generate settings")
+            fields = set(GenerateConfig.__dataclass_fields__)
+            bad_keys = sorted(set(gen) - fields)
+            if bad_keys:
+                raise ConfigError(f"{path}: generate: unknown key {bad_keys[0]!r} (known: {', '.join(sorted(fields))})")
         config = Path(doc["config"])
         if not config.is_absolute() and not config.is_file():
             config = path.parent / config
         return cls(data=str(doc["data"]), config=str(config), methods=methods,
                    seeds=tuple(int(s) for s in doc.get("seeds", [0])),
                    test_heights=tuple(heights) if heights != "all" else "all",
-                   overrides=tuple(doc.get("set", []) or []), source=str(path))
+                   overrides=tuple(doc.get("set", []) or []), generate=gen, source=str(path))
+
+    def generate_config(self):
+        from ..synth import GenerateConfig
+
+        gen = {k: tuple(v) if isinstance(v, list) else v for k, v in (self.generate or {}).items()}
+        return GenerateConfig(**gen)
 
     def heights(self) -> list[int]:
         have = available_heights(self.data)
@@ -109,13 +134,21 @@ class Model:
     name: str
     test_heights: tuple[int, ...]
     overrides: tuple[str, ...] = field(default=())
+    base: str | None = None  # a test-time method: the trained model whose weights it uses
+    merge: str | None = None  # the offline merge: the second trained model
+
+    @property
+    def trained(self) -> str:
+        return self.base or self.name
 
 
 def plan(study: Study) -> list[Model]:
-    """Every model the study trains, with the heights it is tested at."""
+    """Every model the study trains or tests, with the heights it is tested at (trained ones first)."""
     heights = study.heights()
     out = []
     for method in study.methods:
+        if method in WARPED or method in MERGED:
+            continue
         sets, train_h, oracle = METHODS[method]
         for seed in study.seeds:
             common = (*study.overrides, *sets, f"train.seed={seed}", f"data.root={study.data}")
@@ -128,7 +161,70 @@ def plan(study: Study) -> list[Model]:
             th = train_h or (0,)
             out.append(Model(method, seed, th, f"{method}-s{seed}", tuple(heights),
                              (*common, f"data.train_heights=[{', '.join(map(str, th))}]")))
+    # models that test-time methods need but the study does not list: trained, not reported
+    needed = set()
+    for m in study.methods:
+        needed |= {"source"} if m in WARPED else set(MERGED.get(m, ()))
+    helpers = [_helper(study, method, seed) for method in METHODS if method in needed - set(study.methods)
+               for seed in study.seeds]
+    out = helpers + out
+    for method in study.methods:
+        for seed in study.seeds:
+            if method in WARPED:
+                out.append(Model(method, seed, (0,), f"{method}-s{seed}", tuple(heights), base=f"source-s{seed}"))
+            elif method in MERGED:
+                a, b = MERGED[method]
+                out.append(Model(method, seed, (0,), f"{method}-s{seed}", tuple(heights), base=f"{a}-s{seed}",
+                                 merge=f"{b}-s{seed}"))
     return out
+
+
+def _helper(study: Study, method: str, seed: int) -> Model:
+    return Model(method, seed, (0,), f"{method}-s{seed}", (), (*study.overrides, *METHODS[method][0],
+                                                               f"train.seed={seed}", f"data.root={study.data}",
+                                                               "data.train_heights=[0]"))
+
+
+def source_height_m(data_root) -> float:
+    """Camera height of the Source model's training frames (dH = 0)."""
+    from ..data import MultiHeightDataset
+
+    ds = MultiHeightDataset(data_root, split="train", dh_inches=0)
+    return ds[0].cam_height_m
+
+
+def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str, progress: bool,
+                           calib_frames: int = 40) -> float:
+    """UniDrive++'s D: the grid value with the best mean Car AP3D@0.5 (then @0.7) on the calibration
+    split: the first ``calib_frames`` training frames at each training-split height other than 0,
+    none of which is a test (validation) frame. Cached in ``out/distance.json``."""
+    from . import testing
+    from .unidrive import DISTANCE_GRID_M, UniDriveWarp
+
+    cache = out / "distance.json"
+    if cache.is_file():
+        return float(json.loads(cache.read_text())["distance_m"])
+    heights = [h for h in available_heights(study.data)
+               if h != 0 and (Path(study.data) / f"height{h}" / "training").is_dir()]
+    if not heights:
+        raise ConfigError(f"{study.source}: UniDrive++ tunes D on training-split frames at other heights; "
+                          f"{study.data} has its training split at dH = 0 only (render more --train-heights)")
+    h_src = source_height_m(study.data)
+    scores = {}
+    for d in DISTANCE_GRID_M:
+        ap = [testing.evaluate_checkpoint(ckpt, study.data, h, None, split="train", device=device, progress=False,
+                                          max_frames=calib_frames, warp=UniDriveWarp(h_src, d))["car_moderate"]
+              for h in heights]
+        scores[d] = (statistics.mean(a["ap3d_50"] for a in ap), statistics.mean(a["ap3d_70"] for a in ap))
+        if progress:
+            print(f"  UniDrive++ D = {d:g} m: AP3D@0.5 {scores[d][0]:.2f}, @0.7 {scores[d][1]:.2f}", flush=True)
+    best = max(DISTANCE_GRID_M, key=lambda d: (scores[d], -d))
+    out.mkdir(parents=True, exist_ok=True)
+    from .._io import atomic_write_json
+
+    atomic_write_json(cache, {"distance_m": best, "calibration_heights": heights, "calib_frames": calib_frames,
+                              "scores": {str(d): list(v) for d, v in scores.items()}})
+    return best
 
 
 def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool = True) -> Path:
@@ -138,13 +234,29 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
 
     study = Study.load(study_path)
     out = Path(out_dir) if out_dir else Path("runs") / Path(study_path).stem
+    if study.generate is not None:
+        from ..synth import generate
+
+        if progress:
+            print(f"dataset {study.data} (rendered if missing; resumable)", flush=True)
+        generate(study.data, study.generate_config(), workers=max(1, min(2, os.cpu_count() or 1)),
+                 progress=progress)
     models = plan(study)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "study.yaml", Path(study_path).read_text())
     for i, m in enumerate(models, 1):
-        run = out / "models" / m.name
+        run = out / "models" / m.trained
         ckpt = run / "model.pt"
-        if not ckpt.is_file():
+        warp, merge = None, None
+        if m.merge is not None:
+            merge = out / "models" / m.merge / "model.pt"
+        elif m.base is not None:
+            from .unidrive import UNIDRIVE_DISTANCE_M, UniDriveWarp
+
+            d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
+                ckpt, study, out / "models" / m.name, device=device, progress=progress)
+            warp = UniDriveWarp(source_height_m(study.data), d)
+        elif not ckpt.is_file():
             if progress:
                 print(f"[{i}/{len(models)}] training {m.name} on heights {list(m.train_heights)}", flush=True)
             cfg = train_pkg.load_config(study.config, list(m.overrides))
@@ -153,7 +265,8 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
             res = out / "tests" / m.name / f"height{h}"
             if (res / "metrics.json").is_file():
                 continue
-            testing.evaluate_checkpoint(ckpt, study.data, h, res, device=device, progress=progress)
+            testing.evaluate_checkpoint(ckpt, study.data, h, res, device=device, progress=progress, warp=warp,
+                                        merge_with=merge, analysis=True)
     write_report(out, study, models)
     return out
 
@@ -174,65 +287,14 @@ def collect_results(out: Path, models: list[Model]) -> list[dict]:
                          "mde_median": f"{doc['mde']['all']['median']:.4f}",
                          "mde_reg": _mde(doc.get("mde_reg")) if m.method in FUSED else "",
                          "mde_ground": _mde(doc.get("mde_ground")) if m.method in FUSED else ""})
-    rows.sort(key=lambda r: (list(METHODS).index(r["method"]), r["seed"], r["dh_inches"]))
+    rows.sort(key=lambda r: (ALL_METHODS.index(r["method"]), r["seed"], r["dh_inches"]))
     return rows
 
 
-def _cell(values: list[float], digits: int, signed: bool = False) -> str:
-    vals = [v for v in values if v == v]  # drop NaN
-    if not vals:
-        return "-"
-    fmt = f"{{:{'+' if signed else ''}.{digits}f}}"
-    med = fmt.format(statistics.median(vals))
-    if len(vals) == 1:
-        return med
-    return f"{med} ({fmt.format(min(vals))}..{fmt.format(max(vals))})"
-
-
-def table_md(rows: list[dict], heights=(-27, 0, 30)) -> str:
-    """The paper's Table 3 layout: Car AP3D40 Moderate at 0.7 and 0.5, MDE, at three heights; the
-    median over seeds, with the range in brackets when there are several."""
-    methods = list(dict.fromkeys(r["method"] for r in rows))
-    hs = " / ".join(f"{h:+d}" if h else "0" for h in heights)
-    lines = [f"| method | AP3D@0.7 at {hs} in | AP3D@0.5 at {hs} in | MDE (m) at {hs} in |",
-             "| --- | --- | --- | --- |"]
-    for m in methods:
-        cells = []
-        for key, digits, signed in (("ap3d_70", 2, False), ("ap3d_50", 2, False), ("mde_mean", 2, True)):
-            per_h = []
-            for h in heights:
-                vals = [float(r[key]) for r in rows if r["method"] == m and r["dh_inches"] == h]
-                per_h.append(_cell(vals, digits, signed))
-            cells.append(" / ".join(per_h))
-        lines.append(f"| {m} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from .._io import atomic_write_bytes
-
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for m in dict.fromkeys(r["method"] for r in rows):
-        hs = sorted({r["dh_inches"] for r in rows if r["method"] == m})
-        ys = [statistics.median(float(r[key]) for r in rows if r["method"] == m and r["dh_inches"] == h) for h in hs]
-        ax.plot(hs, ys, marker="o", label=m)
-    ax.set_xlabel("height change dH (inches)")
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-
-
 def write_report(out: Path, study: Study, models: list[Model]) -> None:
+    """results.csv, table.md, ablation.md, error_analysis.md and the figures, from the metrics files."""
+    from . import report
+
     rows = collect_results(out, models)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(RESULT_COLUMNS), lineterminator="\n")
@@ -240,7 +302,22 @@ def write_report(out: Path, study: Study, models: list[Model]) -> None:
     w.writerows(rows)
     atomic_write_text(out / "results.csv", buf.getvalue())
     heights = [h for h in (-27, 0, 30) if any(r["dh_inches"] == h for r in rows)]
-    atomic_write_text(out / "table.md", table_md(rows, heights))
-    plot_against_height(rows, out / "mde.png", "mde_mean", "MDE (m)")
-    plot_against_height(rows, out / "ap3d_70.png", "ap3d_70", "Car AP3D@0.7 Moderate (%)")
-    plot_against_height(rows, out / "ap3d_50.png", "ap3d_50", "Car AP3D@0.5 Moderate (%)")
+    main = [r for r in rows if r["method"] not in report.ABLATION_ONLY]
+    atomic_write_text(out / "table.md", report.table_md(main, heights))
+    abl = [r for r in rows if r["method"] in report.ABLATION_NAMES]
+    if any(r["method"] != "source" and r["method"] != "charm3r" for r in abl):
+        atomic_write_text(out / "ablation.md", report.ablation_md(abl, heights))
+    docs = {(m.method, m.seed, h): out / "tests" / m.name / f"height{h}" / "metrics.json"
+            for m in models for h in m.test_heights}
+    if any(k[0] == "source" for k in docs):
+        atomic_write_text(out / "error_analysis.md", report.error_analysis_md(docs, heights))
+    report.plot_against_height(rows, out / "mde.png", "mde_mean", "MDE (m)")
+    report.plot_against_height(rows, out / "ap3d_70.png", "ap3d_70", "Car AP3D@0.7 Moderate (%)")
+    report.plot_against_height(rows, out / "ap3d_50.png", "ap3d_50", "Car AP3D@0.5 Moderate (%)")
+    report.plot_analysis(docs, out / "ap_by_distance.png", "ap_by_distance", "GT distance (m)", heights)
+    report.plot_analysis(docs, out / "ap_by_iou.png", "ap_by_iou", "IoU3D threshold", heights)
+    if 30 in heights and {"source", "charm3r"} <= {m.method for m in models}:
+        seed = min(m.seed for m in models if m.method == "charm3r")
+        report.qualitative_figure(study.data, 30, {"Source": out / "tests" / f"source-s{seed}" / "height30" / "data",
+                                                   "CHARM3R": out / "tests" / f"charm3r-s{seed}" / "height30" / "data"},
+                                  out / "qualitative_h30.png")

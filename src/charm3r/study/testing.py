@@ -20,13 +20,19 @@ def write_predictions(pred_dir, frames) -> None:
 
 def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, split: str = "val", device: str = "auto",
                     progress: bool = True, metric: str = "ap40", iou: str = "strict", batch_size: int | None = None,
-                    max_frames: int | None = None, frame_ids=None, model=None, cfg=None) -> dict:
+                    max_frames: int | None = None, frame_ids=None, model=None, cfg=None, warp=None,
+                        merge_with=None, analysis: bool = False) -> dict:
     """Predict ``split`` at height ``dh_inches`` and evaluate it.
 
     Writes ``OUT/data/NNNNNN.txt`` and ``OUT/metrics.json`` when ``out_dir`` is given. Returns the
     :func:`charm3r.eval.evaluate` document plus ``frames``, ``dh_inches``, ``cam_height_m`` and, for
     fused models, ``mde_reg``/``mde_ground`` (the MDE of each branch's depth alone). ``frame_ids``
-    restricts the split to those frames, ``max_frames`` to its first frames.
+    restricts the split to those frames, ``max_frames`` to its first frames. ``warp`` (e.g. a
+    :class:`~charm3r.study.unidrive.UniDriveWarp`) turns each frame into the view the model expects
+    before prediction and maps the detections back. ``merge_with``: a second checkpoint whose depth
+    is averaged with this one's on the same detections (the offline merge). ``analysis`` adds Car
+    AP3D against distance and IoU threshold (``ap_by_distance``, ``ap_by_iou``) and the error analysis
+    of the paper's Table 2 (``error_analysis``).
     """
     from tqdm import tqdm
 
@@ -35,22 +41,37 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     dev = resolve_device(device)
     if model is None:
         model, cfg = model_from_checkpoint(checkpoint, device=dev)
+    other = model_from_checkpoint(merge_with, device=dev)[0] if merge_with is not None else None
     ds = MultiHeightDataset(data_root, split=split, dh_inches=dh_inches, base_height_m=cfg.data.base_height_m)
     if frame_ids is not None:
         ds.frame_ids = list(frame_ids)
     if max_frames is not None:
         ds.frame_ids = ds.frame_ids[:max_frames]
     gt, pred, pred_reg, pred_ground, ids, heights = [], [], [], [], [], []
-    it = predict_samples(model, tqdm(ds, desc=f"test dh={dh_inches:+d}", disable=not progress, leave=False),
+    originals = {}
+
+    def frames():
+        for s in tqdm(ds, desc=f"test dh={dh_inches:+d}", disable=not progress, leave=False):
+            originals[s.frame_id] = s
+            yield warp.warp(s) if warp is not None else s
+
+    it = predict_samples(model, frames(),
                          input_wh=cfg.data.input_wh, device=dev, batch_size=batch_size or cfg.test.batch_size,
-                         topk=cfg.test.topk, score_threshold=cfg.test.score_threshold, extras=True)
-    fused = cfg.model.depth_mode in ("charm3r", "charm3r_official", "learned")
+                         topk=cfg.test.topk, score_threshold=cfg.test.score_threshold, extras=True,
+                         merge_with=other)
+    fused = cfg.model.depth_mode in ("charm3r", "charm3r_official", "learned") or other is not None
     for sample, objects, det in it:
+        sample = originals.pop(sample.frame_id)
+        if warp is not None:
+            objects = warp.unwarp(sample, objects)
         ids.append(sample.frame_id)
         gt.append(sample.objects)
         pred.append(objects)
         heights.append(sample.cam_height_m)
-        if fused:
+        if other is not None:  # the two models' own depths
+            pred_reg.append(_with_depth(objects, det["z_reg"]))
+            pred_ground.append(_with_depth(objects, det["z_other"]))
+        elif fused:
             pred_reg.append(_with_depth(objects, det["z_reg"]))
             pred_ground.append(_with_depth(objects, det["z_ground"]))
     if out_dir is not None:
@@ -59,6 +80,13 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     doc["car_moderate"] = headline_metrics(gt, pred, metric=metric)
     doc.update(frames=len(ids), dh_inches=dh_inches, split=split,
                cam_height_m=float(sum(heights) / max(len(heights), 1)))
+    if analysis:
+        from ..eval import KittiEvaluator, ap_by_distance, ap_by_iou, error_analysis
+
+        ev = KittiEvaluator(gt, pred)
+        doc["ap_by_distance"] = ap_by_distance(ev, ap=metric)
+        doc["ap_by_iou"] = {f"{k:.1f}": v for k, v in ap_by_iou(ev, ap=metric).items()}
+        doc["error_analysis"] = error_analysis(gt, pred, ap=metric)
     if fused:
         doc["mde_reg"] = mean_depth_error(gt, pred_reg)
         doc["mde_ground"] = mean_depth_error(gt, pred_ground)

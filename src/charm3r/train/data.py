@@ -127,3 +127,21 @@ class EpochSampler(torch.utils.data.Sampler):
 
     def __len__(self) -> int:
         return (self.steps_per_epoch(self.n, self.batch) - self.start) * (self.batch // self.world)
+
+
+class RunSampler(torch.utils.data.Sampler):
+    """The keys of epochs ``first_epoch .. end_epoch - 1`` in a row (the first from ``start_step``):
+    the concatenation of their :class:`EpochSampler` orders, for one loader over a whole run."""
+
+    def __init__(self, n: int, *, batch_size: int, seed: int, first_epoch: int, end_epoch: int, rank: int = 0,
+                 world: int = 1, start_step: int = 0):
+        self.epochs = [EpochSampler(n, batch_size=batch_size, seed=seed, epoch=e, rank=rank, world=world,
+                                    start_step=start_step if e == first_epoch else 0)
+                       for e in range(first_epoch, end_epoch)]
+
+    def __iter__(self):
+        for e in self.epochs:
+            yield from e
+
+    def __len__(self) -> int:
+        return sum(len(e) for e in self.epochs)

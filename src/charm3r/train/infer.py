@@ -47,9 +47,10 @@ def detections_to_objects(det: dict, K_input: np.ndarray, A: np.ndarray, image_w
 
 def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, device="cpu", batch_size: int = 8,
                     topk: int = 50, score_threshold: float = 0.05,
-                    extras: bool = False) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
+                    extras: bool = False, merge_with: Detector | None = None) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
     """Yield ``(sample, objects)`` per sample, in order; with ``extras`` also the raw detections
-    (with the regressed and ground depths of fused models)."""
+    (with the regressed and ground depths of fused models). ``merge_with``: the offline merge of the
+    paper's Table 6: a second model's depth on the same detections, averaged with this one's."""
     model.eval()
     batch: list[Sample] = []
 
@@ -65,6 +66,17 @@ def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, dev
         K = torch.stack(Ks).to(device)
         H = torch.tensor(hs, dtype=torch.float32, device=device)
         dets = model.detect(x, K, H, topk=topk, score_threshold=score_threshold)
+        if merge_with is not None:
+            rois = torch.cat([torch.cat([torch.full((len(d["score"]), 1), float(b), device=x.device), d["box2d"]], 1)
+                              for b, d in enumerate(dets)])
+            cls = torch.cat([d["cls"] for d in dets])
+            z2 = merge_with.heads_on(x, K, H, rois, cls)["z"] if len(cls) else torch.zeros(0, device=x.device)
+            start = 0
+            for d in dets:
+                n = len(d["score"])
+                d["z_other"] = z2[start:start + n]
+                d["z"] = (d["z"] + d["z_other"]) / 2
+                start += n
         for s, det, Kb, A in zip(batch, dets, Ks, As):
             h, w = s.image.shape[:2]
             objs = detections_to_objects(det, Kb.double().numpy(), A, (w, h))

@@ -23,7 +23,7 @@ from .._io import atomic_write_bytes, atomic_write_text
 from ..errors import ConfigError
 from ..model import Detector
 from .config import Config, config_from_dict
-from .data import EpochSampler, TrainSet, training_frames
+from .data import EpochSampler, RunSampler, TrainSet, training_frames
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_terms
 
 CHECKPOINT_VERSION = 1
@@ -197,61 +197,61 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     total = cfg.optim.epochs * steps_per_epoch
     bar = tqdm(total=total, initial=step, desc="train", unit="step", disable=not (progress and dist.main),
                dynamic_ncols=True)
-    while epoch < end_epoch:
-        sampler = EpochSampler(len(dataset), batch_size=cfg.optim.batch_size, seed=cfg.train.seed, epoch=epoch,
-                               rank=dist.rank, world=dist.world, start_step=step_in_epoch)
-        loader = torch.utils.data.DataLoader(dataset, batch_size=cfg.optim.batch_size // dist.world,
-                                             sampler=sampler, num_workers=cfg.train.workers,
-                                             pin_memory=dev.type == "cuda", drop_last=False,
-                                             persistent_workers=False)
-        net.train()
-        t0, seen = time.perf_counter(), 0
-        for batch in loader:
-            batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-            lr = learning_rate(cfg, step, steps_per_epoch)
-            for g in optimizer.param_groups:
-                g["lr"] = lr
-            boxes, cls, mask = gather_rois(batch)
-            if boxes.shape[0] == 0:  # keep every parameter in the graph; the ROI losses are zeroed
-                H, W = batch["image"].shape[-2:]
-                boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=dev)
-                cls = torch.zeros(1, dtype=torch.long, device=dev)
-            with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
-                out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"])
-            terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight)
-            loss = sum(weights.weights[k] * terms[k] for k in TERMS)
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            if cfg.optim.grad_clip_norm:
-                scaler.unscale_(optimizer)
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
-            scaler.step(optimizer)
-            scaler.update()
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"loss is {float(loss)} at step {step}: {({k: float(v) for k, v in terms.items()})}")
-            for k in TERMS:
-                sums[k] += float(terms[k].detach())
-            counts += 1
-            step += 1
-            step_in_epoch += 1
-            seen += batch["image"].shape[0] * dist.world
-            bar.update(1)
-            if dist.main and (step % cfg.train.log_every_steps == 0 or step_in_epoch == steps_per_epoch):
-                rate = seen / max(time.perf_counter() - t0, 1e-9)
-                row = {"epoch": epoch, "step": step, "lr": f"{lr:.6g}", "loss": f"{float(loss.detach()):.5f}",
-                       **{k: f"{float(terms[k].detach()):.5f}" for k in TERMS},
-                       **{f"w_{k}": f"{weights.weights[k]:.4f}" for k in TERMS}, "images_per_s": f"{rate:.2f}"}
-                log_rows.append(row)
-                bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
-            if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
-                    and step_in_epoch < steps_per_epoch:
-                checkpoint(epoch, step_in_epoch)
-            if on_step is not None:
-                on_step(step)
-        means = _epoch_means(sums, counts, dist, dev)
-        weights.end_epoch(epoch, means)
-        epoch, step_in_epoch, sums, counts = epoch + 1, 0, {k: 0.0 for k in TERMS}, 0
-        checkpoint(epoch, 0)
+    # one loader over every remaining epoch, so its worker processes start once
+    sampler = RunSampler(len(dataset), batch_size=cfg.optim.batch_size, seed=cfg.train.seed, first_epoch=epoch,
+                         end_epoch=end_epoch, rank=dist.rank, world=dist.world, start_step=step_in_epoch)
+    loader = torch.utils.data.DataLoader(dataset, batch_size=cfg.optim.batch_size // dist.world, sampler=sampler,
+                                         num_workers=cfg.train.workers, pin_memory=dev.type == "cuda",
+                                         drop_last=False)
+    net.train()
+    t0, seen = time.perf_counter(), 0
+    for batch in (loader if epoch < end_epoch else []):
+        batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+        lr = learning_rate(cfg, step, steps_per_epoch)
+        for g in optimizer.param_groups:
+            g["lr"] = lr
+        boxes, cls, mask = gather_rois(batch)
+        if boxes.shape[0] == 0:  # keep every parameter in the graph; the ROI losses are zeroed
+            H, W = batch["image"].shape[-2:]
+            boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=dev)
+            cls = torch.zeros(1, dtype=torch.long, device=dev)
+        with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
+            out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"])
+        terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight)
+        loss = sum(weights.weights[k] * terms[k] for k in TERMS)
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+        if cfg.optim.grad_clip_norm:
+            scaler.unscale_(optimizer)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+        scaler.step(optimizer)
+        scaler.update()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"loss is {float(loss)} at step {step}: {({k: float(v) for k, v in terms.items()})}")
+        for k in TERMS:
+            sums[k] += float(terms[k].detach())
+        counts += 1
+        step += 1
+        step_in_epoch += 1
+        seen += batch["image"].shape[0] * dist.world
+        bar.update(1)
+        if dist.main and (step % cfg.train.log_every_steps == 0 or step_in_epoch == steps_per_epoch):
+            rate = seen / max(time.perf_counter() - t0, 1e-9)
+            row = {"epoch": epoch, "step": step, "lr": f"{lr:.6g}", "loss": f"{float(loss.detach()):.5f}",
+                   **{k: f"{float(terms[k].detach()):.5f}" for k in TERMS},
+                   **{f"w_{k}": f"{weights.weights[k]:.4f}" for k in TERMS}, "images_per_s": f"{rate:.2f}"}
+            log_rows.append(row)
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
+        if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
+                and step_in_epoch < steps_per_epoch:
+            checkpoint(epoch, step_in_epoch)
+        if step_in_epoch == steps_per_epoch:
+            weights.end_epoch(epoch, _epoch_means(sums, counts, dist, dev))
+            epoch, step_in_epoch, sums, counts = epoch + 1, 0, {k: 0.0 for k in TERMS}, 0
+            checkpoint(epoch, 0)
+            t0, seen = time.perf_counter(), 0
+        if on_step is not None:
+            on_step(step)
     bar.close()
     if dist.world > 1:
         # DDP keeps parameters equal; BatchNorm running statistics are rank 0's from the next forward

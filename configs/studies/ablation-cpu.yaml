@@ -1,0 +1,16 @@
+# The paper's Table 6 ablations on the cpu preset (same data as cpu.yaml; shared models are not retrained
+# only when both studies use the same --out).
+data: data/cpu
+config: ../cpu.yaml
+methods: [source, ground, offline_merge, learned, no_relu, sum, charm3r]
+seeds: [0]
+test_heights: [-27, 0, 30]
+set:
+  - optim.epochs=40
+  - optim.lr_steps=[30, 37]
+generate:
+  preset: cpu
+  train_scenes: 200
+  val_scenes: 60
+  train_heights: [-27, 0, 30]
+  seed: 1
