@@ -1,8 +1,9 @@
-# make demo: Source and CHARM3R trained on the demo dataset at dH = 0, tested at all 11 heights.
+# make demo: Source and CHARM3R trained on the demo dataset (100 scenes at dH = 0), tested at all 11 heights.
 data: data/demo
 config: ../cpu.yaml
 methods: [source, charm3r]
 seeds: [0]
 test_heights: all
 set:
-  - optim.epochs=30
+  - optim.epochs=40
+  - optim.lr_steps=[30, 37]
