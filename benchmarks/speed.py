@@ -11,6 +11,7 @@ latency CHARM3R adds. Renders 16 frames to a temporary folder when --data does n
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import sys
 import tempfile
@@ -102,8 +103,7 @@ def main() -> int:
     results = {}
     for mode in ("regress", "charm3r"):
         torch.manual_seed(0)
-        c = cfg.model.__class__(**{**cfg.model.__dict__, "depth_mode": mode})
-        model = Detector(config=c).to(dev).train()
+        model = Detector(config=dataclasses.replace(cfg.model, depth_mode=mode)).to(dev).train()
         opt = build_optimizer(model, cfg)
         for b in batches[:2]:
             train_step(model, opt, b)  # warm-up
@@ -118,19 +118,18 @@ def main() -> int:
         K8 = torch.stack([batches[0]["K"][i % bs] for i in range(8)]).to(dev)
         H8 = torch.stack([batches[0]["cam_height"][i % bs] for i in range(8)]).to(dev)
 
-        def infer(k):
-            model.detect(x8[:k], K8[:k], H8[:k])
+        def infer():
+            model.detect(x8, K8, H8)
             sync(dev)
 
         with torch.inference_mode():
             for _ in range(3):
-                infer(8)
-            t8 = statistics.median(timed(lambda: infer(8), max(5, args.repeat // 6)))
-            lat = timed(lambda: infer(1), args.repeat)
-        results[mode] = {"step_ips": step_ips, "infer_ips": 8 / t8, "lat": lat}
-    # the two latency sets are interleaved in time by measuring again, alternating
-    reg = Detector(config=cfg.model.__class__(**{**cfg.model.__dict__, "depth_mode": "regress"})).to(dev).eval()
-    ch = Detector(config=cfg.model.__class__(**{**cfg.model.__dict__, "depth_mode": "charm3r"})).to(dev).eval()
+                infer()
+            t8 = statistics.median(timed(infer, max(5, args.repeat // 6)))
+        results[mode] = {"step_ips": step_ips, "infer_ips": 8 / t8}
+    # batch-1 latency of the two, alternating in time so that machine noise hits both alike
+    reg = Detector(config=dataclasses.replace(cfg.model, depth_mode="regress")).to(dev).eval()
+    ch = Detector(config=dataclasses.replace(cfg.model, depth_mode="charm3r")).to(dev).eval()
     ch.load_state_dict(reg.state_dict())
     x1, K1, H1 = (v[:1].to(dev) for v in (batches[0]["image"], batches[0]["K"], batches[0]["cam_height"]))
     lr, lc = [], []

@@ -5,9 +5,12 @@ from .kitti_ap import CLASSES, DIFFICULTIES, IOU_PRESETS, KittiEvaluator, averag
 from .metrics import ap_by_distance, ap_by_iou, depth_errors, error_analysis, mean_depth_error, replace_with_gt
 
 
-def evaluate(gt_frames, pred_frames, *, metric: str = "ap40", iou="strict", classes=CLASSES) -> dict:
-    """The ``charm3r evaluate --json`` document: ``{"metric", "iou", "results", "mde"}``."""
-    ev = KittiEvaluator(gt_frames, pred_frames)
+def evaluate(gt_frames, pred_frames, *, metric: str = "ap40", iou="strict", classes=CLASSES,
+             evaluator: KittiEvaluator | None = None) -> dict:
+    """The ``charm3r evaluate --json`` document: ``{"metric", "iou", "results", "mde"}``.
+
+    ``evaluator``: a :class:`KittiEvaluator` already built on these frames (its IoUs are reused)."""
+    ev = evaluator if evaluator is not None else KittiEvaluator(gt_frames, pred_frames)
     return {"metric": metric, "iou": iou if isinstance(iou, str) else "custom",
             "results": ev.evaluate(classes=classes, metric=metric, iou=iou),
             "mde": mean_depth_error(gt_frames, pred_frames)}

@@ -13,6 +13,8 @@ from ..geometry import ground_disparity_lemma2
 
 DEPTH_MODES = ("regress", "charm3r", "charm3r_official", "learned", "ground")
 ALPHA_MODES = ("product", "sum")
+# the modes whose depth fuses a regressed and a ground branch
+FUSED_DEPTH_MODES = ("charm3r", "charm3r_official", "learned")
 
 
 def bottom_centre_v(v_c, v_c2d, h2d, alpha, *, mode: str = "product"):

@@ -149,23 +149,17 @@ def plan(study: Study) -> list[Model]:
     for method in study.methods:
         if method in WARPED or method in MERGED:
             continue
-        sets, train_h, oracle = METHODS[method]
+        _, train_h, oracle = METHODS[method]
         for seed in study.seeds:
-            common = (*study.overrides, *sets, f"train.seed={seed}", f"data.root={study.data}")
             if oracle:
-                for h in ORACLE_HEIGHTS:
-                    if h in heights:
-                        out.append(Model(method, seed, (h,), f"{method}-s{seed}-h{h}", (h,),
-                                         (*common, f"data.train_heights=[{h}]")))
-                continue
-            th = train_h or (0,)
-            out.append(Model(method, seed, th, f"{method}-s{seed}", tuple(heights),
-                             (*common, f"data.train_heights=[{', '.join(map(str, th))}]")))
+                out += [_trained(study, method, seed, (h,), (h,), f"-h{h}") for h in ORACLE_HEIGHTS if h in heights]
+            else:
+                out.append(_trained(study, method, seed, train_h or (0,), tuple(heights)))
     # models that test-time methods need but the study does not list: trained, not reported
     needed = set()
     for m in study.methods:
         needed |= {"source"} if m in WARPED else set(MERGED.get(m, ()))
-    helpers = [_helper(study, method, seed) for method in METHODS if method in needed - set(study.methods)
+    helpers = [_trained(study, method, seed, (0,), ()) for method in METHODS if method in needed - set(study.methods)
                for seed in study.seeds]
     out = helpers + out
     for method in study.methods:
@@ -179,10 +173,11 @@ def plan(study: Study) -> list[Model]:
     return out
 
 
-def _helper(study: Study, method: str, seed: int) -> Model:
-    return Model(method, seed, (0,), f"{method}-s{seed}", (), (*study.overrides, *METHODS[method][0],
-                                                               f"train.seed={seed}", f"data.root={study.data}",
-                                                               "data.train_heights=[0]"))
+def _trained(study: Study, method: str, seed: int, train_heights, test_heights, suffix: str = "") -> Model:
+    """A model to train: the study's overrides, then the method's, then seed, data and heights."""
+    sets = (*study.overrides, *METHODS[method][0], f"train.seed={seed}", f"data.root={study.data}",
+            f"data.train_heights=[{', '.join(map(str, train_heights))}]")
+    return Model(method, seed, tuple(train_heights), f"{method}-s{seed}{suffix}", tuple(test_heights), sets)
 
 
 def source_height_m(data_root) -> float:
@@ -243,6 +238,7 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
                  progress=progress)
     models = plan(study)
     out.mkdir(parents=True, exist_ok=True)
+    h_src = source_height_m(study.data) if any(m.method in WARPED for m in models) else None
     atomic_write_text(out / "study.yaml", Path(study_path).read_text())
     for i, m in enumerate(models, 1):
         run = out / "models" / m.trained
@@ -255,18 +251,21 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
 
             d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
                 ckpt, study, out / "models" / m.name, device=device, progress=progress)
-            warp = UniDriveWarp(source_height_m(study.data), d)
+            warp = UniDriveWarp(h_src, d)
         elif not ckpt.is_file():
             if progress:
                 print(f"[{i}/{len(models)}] training {m.name} on heights {list(m.train_heights)}", flush=True)
             cfg = train_pkg.load_config(study.config, list(m.overrides))
             train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
-        for h in m.test_heights:
-            res = out / "tests" / m.name / f"height{h}"
-            if (res / "metrics.json").is_file():
-                continue
-            testing.evaluate_checkpoint(ckpt, study.data, h, res, device=device, progress=progress, warp=warp,
-                                        merge_with=merge, analysis=True)
+        todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
+        if not todo:
+            continue
+        model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device))
+        other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
+        for h in todo:  # the checkpoints are read once per model, not once per height
+            testing.evaluate_checkpoint(ckpt, study.data, h, out / "tests" / m.name / f"height{h}", device=device,
+                                        progress=progress, warp=warp, merge_with=other, analysis=True,
+                                        model=model, cfg=cfg)
     write_report(out, study, models)
     return out
 

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import torch
+
 from .._io import atomic_write_json, atomic_write_text
 from ..data import MultiHeightDataset
-from ..eval import evaluate
+from ..eval import KittiEvaluator, evaluate
+from ..model.ground import FUSED_DEPTH_MODES
 from ..train import model_from_checkpoint, predict_samples, resolve_device
 
 
@@ -30,7 +33,7 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     restricts the split to those frames, ``max_frames`` to its first frames. ``warp`` (e.g. a
     :class:`~charm3r.study.unidrive.UniDriveWarp`) turns each frame into the view the model expects
     before prediction and maps the detections back. ``merge_with``: a second checkpoint whose depth
-    is averaged with this one's on the same detections (the offline merge). ``analysis`` adds Car
+    (or its loaded model) is averaged with this one's on the same detections (the offline merge). ``analysis`` adds Car
     AP3D against distance and IoU threshold (``ap_by_distance``, ``ap_by_iou``) and the error analysis
     of the paper's Table 2 (``error_analysis``).
     """
@@ -41,7 +44,9 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     dev = resolve_device(device)
     if model is None:
         model, cfg = model_from_checkpoint(checkpoint, device=dev)
-    other = model_from_checkpoint(merge_with, device=dev)[0] if merge_with is not None else None
+    other = merge_with
+    if merge_with is not None and not isinstance(merge_with, torch.nn.Module):
+        other = model_from_checkpoint(merge_with, device=dev)[0]
     ds = MultiHeightDataset(data_root, split=split, dh_inches=dh_inches, base_height_m=cfg.data.base_height_m)
     if frame_ids is not None:
         ds.frame_ids = list(frame_ids)
@@ -59,7 +64,7 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
                          input_wh=cfg.data.input_wh, device=dev, batch_size=batch_size or cfg.test.batch_size,
                          topk=cfg.test.topk, score_threshold=cfg.test.score_threshold, extras=True,
                          merge_with=other)
-    fused = cfg.model.depth_mode in ("charm3r", "charm3r_official", "learned") or other is not None
+    fused = cfg.model.depth_mode in FUSED_DEPTH_MODES or other is not None
     for sample, objects, det in it:
         sample = originals.pop(sample.frame_id)
         if warp is not None:
@@ -68,22 +73,19 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
         gt.append(sample.objects)
         pred.append(objects)
         heights.append(sample.cam_height_m)
-        if other is not None:  # the two models' own depths
+        if fused:  # each branch's depth alone (for the offline merge: each model's)
             pred_reg.append(_with_depth(objects, det["z_reg"]))
-            pred_ground.append(_with_depth(objects, det["z_other"]))
-        elif fused:
-            pred_reg.append(_with_depth(objects, det["z_reg"]))
-            pred_ground.append(_with_depth(objects, det["z_ground"]))
+            pred_ground.append(_with_depth(objects, det["z_other" if other is not None else "z_ground"]))
     if out_dir is not None:
         write_predictions(Path(out_dir) / "data", zip(ids, pred))
-    doc = evaluate(gt, pred, metric=metric, iou=iou)
-    doc["car_moderate"] = headline_metrics(gt, pred, metric=metric)
+    ev = KittiEvaluator(gt, pred)  # the IoUs, computed once for every number below
+    doc = evaluate(gt, pred, metric=metric, iou=iou, evaluator=ev)
+    doc["car_moderate"] = headline_metrics(ev, metric=metric)
     doc.update(frames=len(ids), dh_inches=dh_inches, split=split,
                cam_height_m=float(sum(heights) / max(len(heights), 1)))
     if analysis:
-        from ..eval import KittiEvaluator, ap_by_distance, ap_by_iou, error_analysis
+        from ..eval import ap_by_distance, ap_by_iou, error_analysis
 
-        ev = KittiEvaluator(gt, pred)
         doc["ap_by_distance"] = ap_by_distance(ev, ap=metric)
         doc["ap_by_iou"] = {f"{k:.1f}": v for k, v in ap_by_iou(ev, ap=metric).items()}
         doc["error_analysis"] = error_analysis(gt, pred, ap=metric)
@@ -95,11 +97,8 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
     return doc
 
 
-def headline_metrics(gt, pred, *, metric: str = "ap40") -> dict:
+def headline_metrics(ev: KittiEvaluator, *, metric: str = "ap40") -> dict:
     """The study's Car Moderate numbers (percent): AP3D at IoU 0.7 and 0.5, AP BEV and AP 2D at 0.7."""
-    from ..eval import KittiEvaluator
-
-    ev = KittiEvaluator(gt, pred)
     return {"ap3d_70": ev.ap("Car", "3d", 1, 0.7, ap=metric), "ap3d_50": ev.ap("Car", "3d", 1, 0.5, ap=metric),
             "apbev_70": ev.ap("Car", "bev", 1, 0.7, ap=metric), "ap2d_70": ev.ap("Car", "2d", 1, 0.7, ap=metric)}
 

@@ -138,14 +138,14 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     dist, dev = init_distributed(device)
     last = out / "last.pt"
     final = out / "model.pt"
-    ckpt = None
+    ckpt, cfg_dict = None, cfg.to_dict()
     if last.exists():
         if not resume:
             raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         ckpt = load_checkpoint(last)
-        if ckpt["config"] != cfg.to_dict():
+        if ckpt["config"] != cfg_dict:
             old = config_from_dict(ckpt["config"], source=str(last)).to_dict()
-            diff = [f"{s}.{k}" for s in old for k in old[s] if old[s][k] != cfg.to_dict()[s][k]]
+            diff = [f"{s}.{k}" for s in old for k in old[s] if old[s][k] != cfg_dict[s][k]]
             raise ConfigError(f"{last}: the run was started with another config (differs in {', '.join(diff)})")
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
@@ -187,7 +187,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     def checkpoint(done_epoch: int, done_steps: int):
         if not dist.main:
             return
-        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(), "model": model.state_dict(),
+        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg_dict, "model": model.state_dict(),
                      "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
                      "task_weights": weights.state_dict(), "epoch": done_epoch, "step_in_epoch": done_steps,
                      "loss_sums": sums, "loss_count": counts})
@@ -259,7 +259,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         for buf in model.buffers():
             torch.distributed.broadcast(buf, 0)
     if epoch >= cfg.optim.epochs and dist.main:
-        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(), "model": model.state_dict(),
+        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg_dict, "model": model.state_dict(),
                       "epoch": epoch})
     if on_end is not None:
         on_end(model)
