@@ -1,6 +1,6 @@
 """Training and inference speed of the cpu-preset detector (configs/cpu.yaml), and the cost of CHARM3R.
 
-    .venv/bin/python benchmarks/speed.py [--data data/demo] [--device cpu|cuda] [--steps 20]
+    .venv/bin/python benchmarks/speed.py [--data data/demo] [--device cpu|cuda] [--steps 20] [--no-amp]
 
 Prints: the data loader's images/s (augmentation + targets, ``train.workers`` processes, no model),
 the training step's images/s (forward + backward + Adam on pre-loaded batches), both together, and
@@ -41,7 +41,7 @@ def main() -> int:
     from charm3r.model import Detector
     from charm3r.train import load_config, resolve_device
     from charm3r.train.data import EpochSampler, TrainSet, training_frames
-    from charm3r.train.loop import build_optimizer
+    from charm3r.train.loop import autocast_dtype, build_optimizer
     from charm3r.train.objective import TERMS, gather_rois, loss_terms
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -49,6 +49,7 @@ def main() -> int:
     p.add_argument("--config", default=str(REPO / "configs" / "cpu.yaml"))
     p.add_argument("--device", default="auto")
     p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--no-amp", action="store_true", help="train steps in float32 (train.amp off)")
     p.add_argument("--repeat", type=int, default=60, help="latency samples per model")
     args = p.parse_args()
 
@@ -87,12 +88,13 @@ def main() -> int:
     print(f"data loader ({cfg.train.workers} workers):        {load_ips:7.1f} images/s")
 
     batches = [b for _, b in zip(range(4), loader(0, 0))]
-    use_amp = cfg.train.amp and dev.type == "cuda"
+    amp_dtype = autocast_dtype(dev) if cfg.train.amp and not args.no_amp else None
+    print(f"training steps in {'float32' if amp_dtype is None else str(amp_dtype).split('.')[-1] + ' (backbone, neck)'}")
 
     def train_step(model, opt, b):
         b = {k: v.to(dev) for k, v in b.items()}
         boxes, cls, _ = gather_rois(b)
-        with torch.autocast(device_type=dev.type, dtype=torch.float16, enabled=use_amp):
+        with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
             out = model(b["image"], boxes, cls, b["K"], b["cam_height"])
         terms = loss_terms(out, b)
         loss = sum(terms[k] for k in TERMS)

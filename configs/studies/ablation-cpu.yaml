@@ -2,15 +2,15 @@
 # only when both studies use the same --out).
 data: data/cpu
 config: ../cpu.yaml
-methods: [source, ground, offline_merge, learned, no_relu, sum, charm3r]
+methods: [source, ground, offline_merge, learned, no_relu, sum, charm3r, charm3r_official]
 seeds: [0]
 test_heights: [-27, 0, 30]
 set:
-  - optim.epochs=40
-  - optim.lr_steps=[30, 37]
+  - optim.epochs=50
+  - optim.lr_steps=[40, 46]
 generate:
   preset: cpu
-  train_scenes: 200
+  train_scenes: 320
   val_scenes: 60
   train_heights: [-27, 0, 30]
   seed: 1

@@ -1,16 +1,17 @@
-# The main table on the cpu preset, sized for a 2-core CPU (issue 5: about two hours).
-# Training heights -27 and +30 exist for the Oracle and Augmentation rows and UniDrive++'s calibration.
+# The main table on the cpu preset, sized for this 2-core CPU (issue 5: about two hours, measured in
+# the README). Training heights -27 and +30 exist for the Oracle and Augmentation rows and for
+# UniDrive++'s calibration of D (on training frames only).
 data: data/cpu
 config: ../cpu.yaml
-methods: [source, charm3r, charm3r_official, charm3r_aux, plucker, unidrive, unidrive_pp, oracle, augment, ground]
+methods: [source, charm3r, charm3r_aux, plucker, unidrive, unidrive_pp, oracle, augment, ground]
 seeds: [0]
 test_heights: all
 set:
-  - optim.epochs=40
-  - optim.lr_steps=[30, 37]
+  - optim.epochs=50
+  - optim.lr_steps=[40, 46]
 generate:
   preset: cpu
-  train_scenes: 200
+  train_scenes: 320
   val_scenes: 60
   train_heights: [-27, 0, 30]
   seed: 1

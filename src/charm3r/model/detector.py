@@ -65,6 +65,9 @@ class Detector(nn.Module):
         self.dense = DenseHeads(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
+        # NHWC convolutions: 1.4x faster training on this CPU (oneDNN), and the layout tensor cores want
+        self.backbone.to(memory_format=torch.channels_last)
+        self.neck.to(memory_format=torch.channels_last)
 
     def forward_features(self, images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> torch.Tensor:
         """``(B, C, H/4, W/4)`` stride-4 features; with ``plucker`` the 6 ray channels are appended
@@ -72,7 +75,13 @@ class Detector(nn.Module):
         if self.config.plucker:
             rays = plucker_rays(K.to(images.dtype), cam_height_m.to(images.dtype), images.shape[-2:])
             images = torch.cat([images, rays], dim=1)
-        return self.neck(self.backbone(images))
+        return self.neck(self.backbone(images.contiguous(memory_format=torch.channels_last)))
+
+    @staticmethod
+    def _float32(feat: torch.Tensor):
+        """The heads run in float32 even inside an autocast region: a bfloat16 output carries 8
+        mantissa bits, 0.2 m at 50 m of depth, more than the depth errors this toolkit measures."""
+        return torch.autocast(device_type=feat.device.type, enabled=False)
 
     def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> dict:
         """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
@@ -111,15 +120,18 @@ class Detector(nn.Module):
 
     def forward(self, images, boxes, cls_idx, K, cam_height_m) -> dict:
         feat = self.forward_features(images, K, cam_height_m)
-        out = self.dense(feat)
-        out["rois"] = self.forward_head(feat.float(), boxes.float(), cls_idx, K.float(), cam_height_m.float())
+        with self._float32(feat):
+            feat = feat.float()
+            out = self.dense(feat)
+            out["rois"] = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float())
         return out
 
     @torch.no_grad()
     def heads_on(self, images, K, cam_height_m, rois, cls_idx) -> dict:
         """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections)."""
         feat = self.forward_features(images, K, cam_height_m)
-        return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())
+        with self._float32(feat):
+            return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())
 
     @torch.no_grad()
     def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
@@ -131,17 +143,19 @@ class Detector(nn.Module):
         "z_reg", "z_ground"}`` tensors, kept where ``score > score_threshold``.
         """
         feat = self.forward_features(images, K, cam_height_m)
-        dense = self.dense(feat)
-        h_img, w_img = images.shape[-2:]
-        heat, cls, boxes = decode_peaks(dense["heatmap"].float(), dense["offset2d"].float(), dense["size2d"].float(),
-                                        topk=topk, stride=self.roi.stride, image_wh=(w_img, h_img))
-        B, k = heat.shape
-        batch = torch.arange(B, device=images.device).repeat_interleave(k).to(boxes.dtype)
-        rois = torch.cat([batch[:, None], boxes.reshape(-1, 4)], dim=1)
-        r = self.forward_head(feat.float(), rois, cls.reshape(-1), K.float(), cam_height_m.float())
-        sigma = torch.exp(0.5 * r["z_logvar"])
-        score = heat.reshape(-1) * torch.exp(-sigma)
-        alpha = decode_heading(r["heading"])
+        with self._float32(feat):
+            feat = feat.float()
+            dense = self.dense(feat)
+            h_img, w_img = images.shape[-2:]
+            heat, cls, boxes = decode_peaks(dense["heatmap"], dense["offset2d"], dense["size2d"],
+                                            topk=topk, stride=self.roi.stride, image_wh=(w_img, h_img))
+            B, k = heat.shape
+            batch = torch.arange(B, device=images.device).repeat_interleave(k).to(boxes.dtype)
+            rois = torch.cat([batch[:, None], boxes.reshape(-1, 4)], dim=1)
+            r = self.forward_head(feat, rois, cls.reshape(-1), K.float(), cam_height_m.float())
+            sigma = torch.exp(0.5 * r["z_logvar"])
+            score = heat.reshape(-1) * torch.exp(-sigma)
+            alpha = decode_heading(r["heading"])
         out = []
         for b in range(B):
             sl = slice(b * k, (b + 1) * k)

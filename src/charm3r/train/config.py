@@ -82,7 +82,8 @@ class LossConfig:
 
 @dataclass(frozen=True)
 class RunConfig:
-    """``seed``; ``workers``: data-loader processes; ``amp``: mixed precision (CUDA only);
+    """``seed``; ``workers``: data-loader processes; ``amp``: mixed precision of the backbone and neck (float16
+    on CUDA, bfloat16 on CPUs with bfloat16 kernels, else off; see ``loop.autocast_dtype``);
     ``checkpoint_every_steps``: also checkpoint inside an epoch (0 = at epoch ends only)."""
 
     seed: int = 0
