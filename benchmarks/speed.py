@@ -1,11 +1,12 @@
 """Training and inference speed of the cpu-preset detector (configs/cpu.yaml), and the cost of CHARM3R.
 
-    .venv/bin/python benchmarks/speed.py [--data data/demo] [--device cpu|cuda] [--steps 20] [--no-amp]
+    .venv/bin/python benchmarks/speed.py [--data data/demo] [--device cpu|cuda] [--steps 20] [--no-amp] [--no-ses]
 
 Prints: the data loader's images/s (augmentation + targets, ``train.workers`` processes, no model),
 the training step's images/s (forward + backward + Adam on pre-loaded batches), both together, and
 inference images/s (batch 8) and latency (batch 1) for Source (``regress``) and CHARM3R, with the
-latency CHARM3R adds. Renders 16 frames to a temporary folder when --data does not exist.
+latency CHARM3R adds, and the same training and inference figures with the backbone's SES version
+(DEVIANT), with its cost relative to the plain backbone. Renders 16 frames to a temporary folder when --data does not exist.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def main() -> int:
     p.add_argument("--config", default=str(REPO / "configs" / "cpu.yaml"))
     p.add_argument("--device", default="auto")
     p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--no-ses", action="store_true", help="skip the SES (DEVIANT) backbone")
     p.add_argument("--no-amp", action="store_true", help="train steps in float32 (train.amp off)")
     p.add_argument("--repeat", type=int, default=60, help="latency samples per model")
     args = p.parse_args()
@@ -103,9 +105,14 @@ def main() -> int:
         opt.step()
 
     results = {}
-    for mode in ("regress", "charm3r"):
+    ses = cfg.model.backbone if cfg.model.backbone.endswith("_ses") else cfg.model.backbone + "_ses"
+    variants = {"regress": ("regress", cfg.model.backbone), "charm3r": ("charm3r", cfg.model.backbone),
+                "DEVIANT": ("regress", ses), "DEVIANT+CHARM3R": ("charm3r", ses)}
+    for name, (mode, backbone) in variants.items():
+        if name.startswith("DEVIANT") and args.no_ses:
+            continue
         torch.manual_seed(0)
-        model = Detector(config=dataclasses.replace(cfg.model, depth_mode=mode)).to(dev).train()
+        model = Detector(config=dataclasses.replace(cfg.model, depth_mode=mode, backbone=backbone)).to(dev).train()
         opt = build_optimizer(model, cfg)
         for b in batches[:2]:
             train_step(model, opt, b)  # warm-up
@@ -128,7 +135,7 @@ def main() -> int:
             for _ in range(3):
                 infer()
             t8 = statistics.median(timed(infer, max(5, args.repeat // 6)))
-        results[mode] = {"step_ips": step_ips, "infer_ips": 8 / t8}
+        results[name] = {"step_ips": step_ips, "infer_ips": 8 / t8}
     # batch-1 latency of the two, alternating in time so that machine noise hits both alike
     reg = Detector(config=dataclasses.replace(cfg.model, depth_mode="regress")).to(dev).eval()
     ch = Detector(config=dataclasses.replace(cfg.model, depth_mode="charm3r")).to(dev).eval()
@@ -147,9 +154,13 @@ def main() -> int:
                 sync(dev)
                 acc.append(time.perf_counter() - t)
     for mode, r in results.items():
-        print(f"train step [{mode:8s}]:                {r['step_ips']:7.1f} images/s")
+        print(f"train step [{mode:15s}]:         {r['step_ips']:7.1f} images/s")
     for mode, r in results.items():
-        print(f"inference [{mode:8s}] batch 8:         {r['infer_ips']:7.1f} images/s")
+        print(f"inference [{mode:15s}] batch 8:  {r['infer_ips']:7.1f} images/s")
+    if "DEVIANT" in results:
+        for key, what in (("step_ips", "training"), ("infer_ips", "inference")):
+            print(f"SES backbone ({ses}) {what} cost: "
+                  f"{results['regress'][key] / results['DEVIANT'][key]:.2f}x the plain {cfg.model.backbone}")
     mr, mc = statistics.median(lr), statistics.median(lc)
     print(f"latency batch 1, median of {args.repeat}: Source {mr * 1e3:.2f} ms, CHARM3R {mc * 1e3:.2f} ms, "
           f"overhead {100 * (mc - mr) / mr:+.1f}% (target < 5%)")

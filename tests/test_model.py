@@ -11,7 +11,7 @@ CLS = torch.tensor([0, 1, 2])
 HEIGHTS = torch.tensor([1.511, 2.273])
 
 
-@pytest.fixture(scope="module", params=["regnetx_002", "resnet18"])
+@pytest.fixture(scope="module", params=["regnetx_002", "resnet18", "regnetx_002_ses"])
 def backbone(request):
     return request.param
 

@@ -30,6 +30,12 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
     assert [(m.name, m.test_heights, m.base, m.merge) for m in merged] == [
         ("source-s0", (), None, None), ("ground-s0", (), None, None), ("charm3r-s0", (-27, 0, 30), None, None),
         ("offline_merge-s0", (-27, 0, 30), "source-s0", "ground-s0")]
+    # DEVIANT: the study config's backbone (cpu.yaml: regnetx_002) with SES convolutions
+    dev = plan(Study.load(write_study(tmp_path / "d.yaml", root, ("deviant", "deviant_charm3r"))))
+    assert [m.name for m in dev] == ["deviant-s0", "deviant_charm3r-s0"]
+    for m, mode in zip(dev, ("regress", "charm3r")):
+        cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", list(m.overrides))
+        assert (cfg.model.backbone, cfg.model.depth_mode) == ("regnetx_002_ses", mode)
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"data: {root}\nconfig: configs/cpu.yaml\nmethods: [sauce]\n")
     with pytest.raises(ConfigError, match="unknown method 'sauce'"):

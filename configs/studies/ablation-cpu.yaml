@@ -6,8 +6,8 @@ methods: [source, ground, offline_merge, learned, no_relu, sum, charm3r, charm3r
 seeds: [0]
 test_heights: [-27, 0, 30]
 set:
-  - optim.epochs=50
-  - optim.lr_steps=[40, 46]
+  - optim.epochs=35
+  - optim.lr_steps=[28, 32]
 generate:
   preset: cpu
   train_scenes: 320

@@ -3,12 +3,12 @@
 # UniDrive++'s calibration of D (on training frames only).
 data: data/cpu
 config: ../cpu.yaml
-methods: [source, charm3r, charm3r_aux, plucker, unidrive, unidrive_pp, oracle, augment, ground]
+methods: [source, charm3r, ground, oracle, charm3r_aux, plucker, augment, unidrive, unidrive_pp]
 seeds: [0]
 test_heights: all
 set:
-  - optim.epochs=50
-  - optim.lr_steps=[40, 46]
+  - optim.epochs=35
+  - optim.lr_steps=[28, 32]
 generate:
   preset: cpu
   train_scenes: 320

@@ -10,14 +10,26 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError
+from .ses import CARLA_SCALES, SESBackbone
 
 
-def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int = 3) -> nn.Module:
-    """A timm model in ``features_only`` mode. ``weights_path``: a local ``state_dict`` file."""
+SES_SUFFIX = "_ses"
+
+
+def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int = 3,
+                   ses_scales: tuple[float, ...] = CARLA_SCALES) -> nn.Module:
+    """A timm model in ``features_only`` mode. ``weights_path``: a local ``state_dict`` file (of the
+    timm model; for an SES backbone the tensors whose shapes match load, e.g. norms and 1x1 convs).
+
+    ``NAME_ses`` (``dla34_ses``, ``regnetx_002_ses``, any timm CNN with 'same'-padded convolutions):
+    the timm model ``NAME`` with its ``k x k`` convolutions made scale-equivariant at ``ses_scales``
+    and a max over scales at each output (:class:`charm3r.model.ses.SESBackbone`; DEVIANT)."""
     import timm
 
+    ses = name.endswith(SES_SUFFIX)
+    timm_name = name[: -len(SES_SUFFIX)] if ses else name
     try:
-        model = timm.create_model(name, pretrained=False, features_only=True, in_chans=in_chans)
+        model = timm.create_model(timm_name, pretrained=False, features_only=True, in_chans=in_chans)
     except RuntimeError as exc:
         raise ConfigError(f"unknown backbone {name!r}: {exc}") from None
     if weights_path is not None:
@@ -31,6 +43,11 @@ def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int 
         if not matched:
             raise ConfigError(f"{path}: no parameter matches backbone {name!r}")
         model.load_state_dict(matched, strict=False)
+    if ses:
+        try:
+            model = SESBackbone(model, scales=ses_scales)
+        except ValueError as exc:
+            raise ConfigError(f"backbone {name!r}: {exc}") from None
     return model
 
 

@@ -34,6 +34,9 @@ class DetectorConfig:
     pulls ``v_c`` to wherever the ground depth fits before alpha learns anything (alpha's gradient
     is zero while ``v_c = v_c2d``), and the boxes' y comes out biased (measured: 0.3-0.4 m on an
     overfitted model); README "Design notes".
+
+    ``ses_scales``: the scales of an SES backbone (``backbone: NAME_ses``, DEVIANT); DEVIANT's CARLA
+    configs use (0.83, 1.0), its KITTI config (0.83, 0.9, 1.0).
     """
 
     backbone: str = "regnetx_002"
@@ -45,6 +48,7 @@ class DetectorConfig:
     far_depth_m: float = 200.0
     plucker: bool = False
     ground_stop_grad: bool = True
+    ses_scales: tuple[float, ...] = (0.83, 1.0)
 
     def __post_init__(self):
         if self.depth_mode not in DEPTH_MODES:
@@ -58,7 +62,8 @@ class Detector(nn.Module):
         super().__init__()
         self.config = config
         in_chans = 3 + (6 if config.plucker else 0)
-        self.backbone = build_backbone(config.backbone, weights_path=config.backbone_weights, in_chans=in_chans)
+        self.backbone = build_backbone(config.backbone, weights_path=config.backbone_weights, in_chans=in_chans,
+                                       ses_scales=config.ses_scales)
         info = self.backbone.feature_info
         self.neck = StrideFourNeck(in_channels=info.channels(), reductions=info.reduction(),
                                    out_channels=config.neck_channels)

@@ -35,6 +35,7 @@ from ..data import available_heights
 from ..errors import ConfigError
 
 # name -> (config overrides, training heights or None for the study's [0], per-height oracle)
+SES_BACKBONE = "model.backbone={ses}"  # filled in with the study config's backbone + "_ses"
 METHODS = {
     "source": (["model.depth_mode=regress"], None, False),
     "charm3r": (["model.depth_mode=charm3r"], None, False),
@@ -47,12 +48,15 @@ METHODS = {
     "learned": (["model.depth_mode=learned"], None, False),
     "no_relu": (["model.depth_mode=charm3r", "model.ground_relu=false"], None, False),
     "sum": (["model.depth_mode=charm3r", "model.alpha_mode=sum"], None, False),
+    # DEVIANT (the paper's second base detector): the study's backbone with SES convolutions
+    "deviant": (["model.depth_mode=regress", SES_BACKBONE], None, False),
+    "deviant_charm3r": (["model.depth_mode=charm3r", SES_BACKBONE], None, False),
 }
 # test-time methods on the Source model's weights
 WARPED = {"unidrive": "fixed", "unidrive_pp": "tuned"}
 # the offline merge (Table 6): the Source and ground-only models' depths averaged on Source's detections
 MERGED = {"offline_merge": ("source", "ground")}
-FUSED = {"charm3r", "charm3r_official", "charm3r_aux", "learned", "no_relu", "sum", "offline_merge"}
+FUSED = {"charm3r", "charm3r_official", "charm3r_aux", "learned", "no_relu", "sum", "offline_merge", "deviant_charm3r"}
 ALL_METHODS = (*METHODS, *WARPED, *MERGED)
 ORACLE_HEIGHTS = (-27, 30)
 RESULT_COLUMNS = ("method", "seed", "dh_inches", "ap3d_70", "ap3d_50", "apbev_70", "ap2d_70", "mde_mean",
@@ -175,9 +179,19 @@ def plan(study: Study) -> list[Model]:
 
 def _trained(study: Study, method: str, seed: int, train_heights, test_heights, suffix: str = "") -> Model:
     """A model to train: the study's overrides, then the method's, then seed, data and heights."""
-    sets = (*study.overrides, *METHODS[method][0], f"train.seed={seed}", f"data.root={study.data}",
+    own = [f"model.backbone={ses_backbone(study)}" if s == SES_BACKBONE else s for s in METHODS[method][0]]
+    sets = (*study.overrides, *own, f"train.seed={seed}", f"data.root={study.data}",
             f"data.train_heights=[{', '.join(map(str, train_heights))}]")
     return Model(method, seed, tuple(train_heights), f"{method}-s{seed}{suffix}", tuple(test_heights), sets)
+
+
+def ses_backbone(study: Study) -> str:
+    """The scale-equivariant version of the study config's backbone (``dla34`` -> ``dla34_ses``)."""
+    from ..model.backbone import SES_SUFFIX
+    from ..train import load_config
+
+    name = load_config(study.config, list(study.overrides)).model.backbone
+    return name if name.endswith(SES_SUFFIX) else name + SES_SUFFIX
 
 
 def source_height_m(data_root) -> float:
