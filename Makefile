@@ -16,7 +16,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/charm3r generate --out $(DEMO_DIR) --train-scenes 100 --val-scenes 10 \
+	$(BIN)/charm3r generate --out $(DEMO_DIR) --train-scenes 140 --val-scenes 10 \
 		--train-heights 0 --val-heights all --workers 2 --seed 0
 	mkdir -p runs/demo
 	for h in -27 0 30; do $(BIN)/charm3r show $(DEMO_DIR) --split val --height $$h --index 0 \

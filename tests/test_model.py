@@ -80,3 +80,18 @@ def test_plucker_input_sees_the_camera_height():
         b = m.forward_features(x, K, HEIGHTS)
     # same images and intrinsics: only the height differs, and the features follow it
     assert torch.equal(a[0], b[0]) and not torch.allclose(a[1], b[1])
+
+
+def test_heads_stay_float32_under_bfloat16_autocast():
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r")).eval()
+    x = torch.randn(2, 3, 192, 448)
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        feat = m.forward_features(x, K, HEIGHTS)
+        out = m(x, BOXES, CLS, K, HEIGHTS)
+    assert feat.dtype == torch.bfloat16  # the backbone and neck do run in bfloat16
+    assert out["heatmap"].dtype == torch.float32
+    assert all(v.dtype == torch.float32 for v in out["rois"].values())
+    # the fused depth keeps float32 resolution: not on bfloat16's grid (8 bits: 0.25 m steps at 40 m)
+    z = out["rois"]["z"]
+    assert (z.to(torch.bfloat16).float() != z).any()

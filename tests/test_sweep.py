@@ -96,6 +96,11 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     assert not (a / "ablation.md").exists()  # no ablation variant in this study
     ea = (a / "error_analysis.md").read_text()
     assert "| none |" in ea and "| x+y+z+l+w+h+ry |" in ea
+    # a study edited after its models were trained: the old models are not silently reused
+    changed = tmp_path / "changed.yaml"
+    changed.write_text(study.read_text().replace("optim.epochs=1", "optim.epochs=2"))
+    with pytest.raises(ConfigError, match=r"source-s0/model.pt was trained with other settings.*optim.epochs"):
+        run_sweep(changed, tmp_path / "a", device="cpu", progress=False)
 
 
 def test_table_takes_the_median_over_seeds():

@@ -1,4 +1,4 @@
-# make demo: Source and CHARM3R trained on the demo dataset (100 scenes at dH = 0), tested at all 11 heights.
+# make demo: Source and CHARM3R trained on the demo dataset (140 scenes at dH = 0), tested at all 11 heights.
 data: data/demo
 config: ../cpu.yaml
 methods: [source, charm3r]

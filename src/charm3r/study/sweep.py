@@ -271,6 +271,14 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
                 print(f"[{i}/{len(models)}] training {m.name} on heights {list(m.train_heights)}", flush=True)
             cfg = train_pkg.load_config(study.config, list(m.overrides))
             train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
+        else:  # a finished model is reused only if the study still asks for the same training
+            from ..train.loop import config_differences, load_checkpoint
+
+            diff = config_differences(load_checkpoint(ckpt)["config"],
+                                      train_pkg.load_config(study.config, list(m.overrides)), source=str(ckpt))
+            if diff:
+                raise ConfigError(f"{ckpt} was trained with other settings than {study.source} now gives "
+                                  f"({', '.join(diff)}); delete that model folder or choose another --out")
         todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
         if not todo:
             continue

@@ -120,6 +120,13 @@ def load_checkpoint(path) -> dict:
     return ckpt
 
 
+def config_differences(saved: dict, cfg: Config, *, source: str) -> list[str]:
+    """The ``section.key`` names where a checkpoint's saved config and ``cfg`` differ (the saved one
+    validated first, so that keys added since it was written take their defaults)."""
+    old, new = config_from_dict(saved, source=source).to_dict(), cfg.to_dict()
+    return [f"{s}.{k}" for s in new for k in new[s] if old.get(s, {}).get(k) != new[s][k]]
+
+
 def model_from_checkpoint(path, device="cpu") -> tuple[Detector, Config]:
     ckpt = load_checkpoint(path)
     cfg = config_from_dict(ckpt["config"], source=str(path))
@@ -154,9 +161,8 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         if not resume:
             raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
         ckpt = load_checkpoint(last)
-        if ckpt["config"] != cfg_dict:
-            old = config_from_dict(ckpt["config"], source=str(last)).to_dict()
-            diff = [f"{s}.{k}" for s in old for k in old[s] if old[s][k] != cfg_dict[s][k]]
+        diff = config_differences(ckpt["config"], cfg, source=str(last))
+        if diff:
             raise ConfigError(f"{last}: the run was started with another config (differs in {', '.join(diff)})")
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
