@@ -7,7 +7,7 @@ import pytest
 import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
-from charm3r.study.report import table_md
+from charm3r.study.report import by_height_md, table_md
 from charm3r.study.sweep import Study, plan, run_sweep
 
 from test_train import REPO, tiny_overrides
@@ -90,7 +90,7 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     assert tuned["calibration_heights"] == [30]  # training-split frames only: no test frame is used
     assert all(r["mde_reg"] == "" for r in rows if r["method"] == "source")
     assert all(r["mde_reg"] != "" for r in rows if r["method"] == "charm3r")
-    for f in ("table.md", "error_analysis.md", "mde.png", "ap3d_70.png", "ap3d_50.png", "ap_by_distance.png",
+    for f in ("table.md", "by_height.md", "error_analysis.md", "mde.png", "ap3d_70.png", "ap3d_50.png", "ap_by_distance.png",
               "ap_by_iou.png", "qualitative_h30.png"):
         assert (a / f).is_file(), f
     assert not (a / "ablation.md").exists()  # no ablation variant in this study
@@ -109,6 +109,11 @@ def test_table_takes_the_median_over_seeds():
     md = table_md(rows)
     assert "| source | 20.00 (10.00..30.00) / 20.00 (10.00..30.00) / 20.00 (10.00..30.00) |" in md
     assert "+0.20 (+0.10..+0.30)" in md
+    rows += [{"method": "charm3r", "seed": 0, "dh_inches": 6, "ap3d_70": "1.5", "ap3d_50": "2", "mde_mean": "-0.05"}]
+    by = by_height_md(rows, counts={("charm3r", 6): 7})
+    assert "| method | -27 | 0 | +6 | +30 |" in by
+    assert "| source | 20.00 (10.00..30.00) | 20.00 (10.00..30.00) |  | 20.00 (10.00..30.00) |" in by
+    assert "| charm3r |  |  | -0.05 (n=7) |  |" in by
 
 
 def test_ablation_table_uses_the_papers_rows_and_order():

@@ -50,6 +50,30 @@ def table_md(rows: list[dict], heights=(-27, 0, 30), labels: dict | None = None)
     return "\n".join(lines) + "\n"
 
 
+def by_height_md(rows: list[dict], counts: dict | None = None) -> str:
+    """Every test height: Car AP3D@0.7, AP3D@0.5 and MDE per method (median over seeds), one table
+    each; ``counts[(method, dh)]``: the predictions behind the MDE (summed over seeds), shown under it."""
+    heights = sorted({int(r["dh_inches"]) for r in rows})
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    out = []
+    for key, title, digits, signed in (("ap3d_70", "Car AP3D@0.7 Moderate (%)", 2, False),
+                                       ("ap3d_50", "Car AP3D@0.5 Moderate (%)", 2, False),
+                                       ("mde_mean", "MDE (m), mean", 2, True)):
+        out += [f"### {title}", "", "| method | " + " | ".join(f"{h:+d}" if h else "0" for h in heights) + " |",
+                "| --- |" + " --- |" * len(heights)]
+        for m in methods:
+            cells = []
+            for h in heights:
+                vals = [float(r[key]) for r in rows if r["method"] == m and int(r["dh_inches"]) == h]
+                cell = _cell(vals, digits, signed) if vals else ""
+                if key == "mde_mean" and counts is not None and (m, h) in counts:
+                    cell += f" (n={counts[m, h]})"
+                cells.append(cell)
+            out.append(f"| {m} | " + " | ".join(cells) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
 def ablation_md(rows: list[dict], heights=(-27, 0, 30)) -> str:
     """The paper's Table 6: the CHARM3R variants in its order."""
     order = [m for m in ABLATION_NAMES if any(r["method"] == m for r in rows)]

@@ -330,6 +330,10 @@ def write_report(out: Path, study: Study, models: list[Model]) -> None:
         atomic_write_text(out / "ablation.md", report.ablation_md(abl, heights))
     docs = {(m.method, m.seed, h): out / "tests" / m.name / f"height{h}" / "metrics.json"
             for m in models for h in m.test_heights}
+    counts: dict = {}
+    for (method, _, h), path in docs.items():
+        counts[method, h] = counts.get((method, h), 0) + json.loads(path.read_text())["mde"]["all"]["count"]
+    atomic_write_text(out / "by_height.md", report.by_height_md(rows, counts))
     if any(k[0] == "source" for k in docs):
         atomic_write_text(out / "error_analysis.md", report.error_analysis_md(docs, heights))
     report.plot_against_height(rows, out / "mde.png", "mde_mean", "MDE (m)")
