@@ -70,7 +70,7 @@ class Detector(nn.Module):
         self.dense = DenseHeads(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
-        # NHWC convolutions: 1.4x faster training on this CPU (oneDNN), and the layout tensor cores want
+        # NHWC convolutions: faster with oneDNN on CPUs (benchmarks/speed.py) and the layout tensor cores want
         self.backbone.to(memory_format=torch.channels_last)
         self.neck.to(memory_format=torch.channels_last)
 

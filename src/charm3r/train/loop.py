@@ -72,8 +72,8 @@ def init_distributed(device_name: str = "auto") -> tuple[Dist, torch.device]:
 
 def autocast_dtype(dev: torch.device) -> torch.dtype | None:
     """The mixed-precision type of ``train.amp`` on ``dev``: float16 on CUDA (with a gradient
-    scaler), bfloat16 on a CPU whose oneDNN has bfloat16 kernels (AVX512-BF16 or AMX: 1.7x faster
-    training here), else None (float32). Only the backbone and neck run in it; the heads stay float32."""
+    scaler), bfloat16 on a CPU whose oneDNN has bfloat16 kernels (AVX512-BF16 or AMX; about 1.1x
+    faster training steps here, benchmarks/speed.py), else None (float32). Only the backbone and neck run in it; the heads stay float32."""
     if dev.type == "cuda":
         return torch.float16
     if dev.type == "cpu" and torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported():
