@@ -96,6 +96,9 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     assert not (a / "ablation.md").exists()  # no ablation variant in this study
     ea = (a / "error_analysis.md").read_text()
     assert "| none |" in ea and "| x+y+z+l+w+h+ry |" in ea
+    rows_ea = [line.split("|")[1].strip() for line in ea.splitlines()[2:]]
+    assert rows_ea[0] == "none" and rows_ea[-1] == "x+y+z+l+w+h+ry"  # the paper's order, not alphabetical
+    assert rows_ea.index("z") < rows_ea.index("ry") < rows_ea.index("x+y+z") < rows_ea.index("l+w+h")
     # a study edited after its models were trained: the old models are not silently reused
     changed = tmp_path / "changed.yaml"
     changed.write_text(study.read_text().replace("optim.epochs=1", "optim.epochs=2"))

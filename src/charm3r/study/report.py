@@ -92,7 +92,13 @@ def error_analysis_md(docs: dict, heights=(-27, 0, 30)) -> str:
         for combo, v in (ea or {}).items():
             for metric in ("3d", "bev"):
                 per.setdefault((combo, metric, h), []).append(v[metric])
-    combos = list(dict.fromkeys(k[0] for k in per))
+    order = ("x", "y", "z", "l", "w", "h", "ry")  # the paper's row order: none, single ones, then groups
+
+    def rank(combo):
+        parts = [] if combo == "none" else combo.split("+")
+        return len(parts), [order.index(p) if p in order else len(order) for p in parts]
+
+    combos = sorted(dict.fromkeys(k[0] for k in per), key=rank)
     hs = _hs(heights)
     lines = [f"| GT replaced | AP3D@0.7 at {hs} in | APBEV@0.7 at {hs} in |", "| --- | --- | --- |"]
     for c in combos:
