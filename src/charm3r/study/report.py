@@ -136,7 +136,8 @@ def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> 
             vals = [float(r[key]) for r in rows if r["method"] == m and int(r["dh_inches"]) == h]
             vals = [v for v in vals if v == v]
             ys.append(statistics.median(vals) if vals else float("nan"))
-        ax.plot(hs, ys, marker="o", label=m)
+        # the Oracle is one model per height: points, not a line through heights it was not tested at
+        ax.plot(hs, ys, marker="s" if m == "oracle" else "o", linestyle="none" if m == "oracle" else "-", label=m)
     ax.set_xlabel("height change dH (inches)")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
