@@ -3,7 +3,7 @@
 # UniDrive++'s calibration of D (on training frames only).
 data: data/cpu
 config: ../cpu.yaml
-methods: [source, charm3r, ground, oracle, charm3r_aux, plucker, augment, unidrive, unidrive_pp]
+methods: [source, charm3r, ground, oracle, charm3r_aux, plucker, augment, unidrive, unidrive_pp, deviant, deviant_charm3r]
 seeds: [0]
 test_heights: all
 set:
