@@ -8,7 +8,8 @@ import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
 from charm3r.study.report import by_height_md, table_md
-from charm3r.study.sweep import Study, plan, run_sweep
+from charm3r.model.ground import FUSED_DEPTH_MODES
+from charm3r.study.sweep import FUSED, MERGED, METHODS, Study, plan, run_sweep
 
 from test_train import REPO, tiny_overrides
 
@@ -43,6 +44,15 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
     bad.write_text(f"data: {root}\nconfig: configs/cpu.yaml\nmethods: [source]\ntest_heights: [99]\n")
     with pytest.raises(ConfigError, match=r"test heights \[99\] are not in"):
         plan(Study.load(bad))
+
+
+def test_branch_mde_columns_follow_the_trained_depth_mode():
+    # a method reports the two branches' MDE exactly when its trained config fuses two depths
+    for name, (overrides, _, _) in METHODS.items():
+        ov = [o.replace("{ses}", "regnetx_002_ses") for o in overrides]
+        cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", ov)
+        assert (name in FUSED) == (cfg.model.depth_mode in FUSED_DEPTH_MODES), name
+    assert set(MERGED) <= FUSED and {"source", "deviant", "plucker", "ground"}.isdisjoint(FUSED)
 
 
 def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monkeypatch):
@@ -99,6 +109,16 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     rows_ea = [line.split("|")[1].strip() for line in ea.splitlines()[2:]]
     assert rows_ea[0] == "none" and rows_ea[-1] == "x+y+z+l+w+h+ry"  # the paper's order, not alphabetical
     assert rows_ea.index("z") < rows_ea.index("ry") < rows_ea.index("x+y+z") < rows_ea.index("l+w+h")
+    # a second study on a's models (--models): nothing is trained, its own folder gets its own report
+    def no_training(*args, **kw):
+        raise AssertionError("a shared model was trained again")
+
+    monkeypatch.setattr(train_pkg, "train", no_training)
+    second = write_study(tmp_path / "second.yaml", root, ("charm3r", "source"))
+    c = run_sweep(second, tmp_path / "c", models_dir=a / "models", device="cpu", progress=False)
+    monkeypatch.setattr(train_pkg, "train", real_train)
+    assert not (c / "models").exists() and (a / "table.md").read_text() != (c / "table.md").read_text()
+    assert list(csv.DictReader(open(c / "results.csv"))) == [r for r in rows if r["method"] in ("source", "charm3r")]
     # a study edited after its models were trained: the old models are not silently reused
     changed = tmp_path / "changed.yaml"
     changed.write_text(study.read_text().replace("optim.epochs=1", "optim.epochs=2"))

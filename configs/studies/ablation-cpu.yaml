@@ -1,5 +1,6 @@
-# The paper's Table 6 ablations on the cpu preset (same data as cpu.yaml; shared models are not retrained
-# only when both studies use the same --out).
+# The paper's Table 6 ablations on the cpu preset, on cpu.yaml's data. Source, ground-only and CHARM3R
+# are cpu.yaml's models when run with --models runs/cpu/models (the README's command); the sweep checks
+# that their training config is the one this file gives.
 data: data/cpu
 config: ../cpu.yaml
 methods: [source, ground, offline_merge, learned, no_relu, sum, charm3r, charm3r_official]

@@ -115,7 +115,7 @@ def _cmd_predict(args) -> int:
 def _cmd_sweep(args) -> int:
     from .study.sweep import run_sweep
 
-    out = run_sweep(args.study, args.out, device=args.device, progress=not args.quiet)
+    out = run_sweep(args.study, args.out, models_dir=args.models, device=args.device, progress=not args.quiet)
     print((out / "table.md").read_text())
     print(f"results: {out / 'results.csv'}; plots: {out / 'mde.png'}, {out / 'ap3d_70.png'}, {out / 'ap3d_50.png'}")
     return 0
@@ -199,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw = sub.add_parser("sweep", help="the height study: train each method, test it at every height, report")
     sw.add_argument("study", help="study file, e.g. configs/studies/demo.yaml")
     sw.add_argument("--out", default=None, help="run folder (default runs/<study name>); resumable")
+    sw.add_argument("--models", default=None,
+                    help="where the trained models live (default OUT/models): point a second study at the "
+                         "first one's models to reuse them, e.g. --models runs/cpu/models")
     sw.add_argument("--device", default="auto")
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)

@@ -12,7 +12,8 @@ A study file::
       train_scenes: 200
       train_heights: [-27, 0, 30]
 
-The run folder holds ``models/<method>-s<seed>[-h<dh>]/`` (training runs, resumable),
+The run folder holds ``models/<method>-s<seed>[-h<dh>]/`` (training runs, resumable; ``--models DIR``
+puts them elsewhere, so that a second study reuses a first one's models),
 ``tests/<model>/height<dh>/metrics.json`` and the report. Work already done is skipped, so a killed
 sweep started again resumes; the report is rebuilt from the metrics files alone, in a fixed order,
 so it does not depend on how many times the sweep was interrupted.
@@ -33,6 +34,7 @@ import yaml
 from .._io import atomic_write_text
 from ..data import available_heights
 from ..errors import ConfigError
+from ..model.ground import FUSED_DEPTH_MODES
 
 # name -> (config overrides, training heights or None for the study's [0], per-height oracle)
 SES_BACKBONE = "model.backbone={ses}"  # filled in with the study config's backbone + "_ses"
@@ -56,7 +58,15 @@ METHODS = {
 WARPED = {"unidrive": "fixed", "unidrive_pp": "tuned"}
 # the offline merge (Table 6): the Source and ground-only models' depths averaged on Source's detections
 MERGED = {"offline_merge": ("source", "ground")}
-FUSED = {"charm3r", "charm3r_official", "charm3r_aux", "learned", "no_relu", "sum", "offline_merge", "deviant_charm3r"}
+
+
+def _depth_mode(overrides) -> str | None:
+    modes = [o.split("=", 1)[1] for o in overrides if o.startswith("model.depth_mode=")]
+    return modes[-1] if modes else None
+
+
+# the methods whose results carry the regressed and ground branches' MDE: a fused depth mode, or a merge
+FUSED = {m for m, (ov, _, _) in METHODS.items() if _depth_mode(ov) in FUSED_DEPTH_MODES} | set(MERGED)
 ALL_METHODS = (*METHODS, *WARPED, *MERGED)
 ORACLE_HEIGHTS = (-27, 30)
 RESULT_COLUMNS = ("method", "seed", "dh_inches", "ap3d_70", "ap3d_50", "apbev_70", "ap2d_70", "mde_mean",
@@ -236,8 +246,12 @@ def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str, progre
     return best
 
 
-def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool = True) -> Path:
-    """Train what is missing, test what is missing, write the report; returns the run folder."""
+def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto", progress: bool = True) -> Path:
+    """Train what is missing, test what is missing, write the report; returns the run folder.
+
+    ``models_dir`` (default ``<out>/models``) is where the trained models live: a second study (the
+    ablations) can reuse the first one's models while its tests and report go to its own folder.
+    """
     from .. import train as train_pkg
     from . import testing
 
@@ -252,19 +266,20 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
                  progress=progress)
     models = plan(study)
     out.mkdir(parents=True, exist_ok=True)
+    trained = Path(models_dir) if models_dir else out / "models"
     h_src = source_height_m(study.data) if any(m.method in WARPED for m in models) else None
     atomic_write_text(out / "study.yaml", Path(study_path).read_text())
     for i, m in enumerate(models, 1):
-        run = out / "models" / m.trained
+        run = trained / m.trained
         ckpt = run / "model.pt"
-        warp, merge = None, None
+        warp, merge, loaded = None, None, None
         if m.merge is not None:
-            merge = out / "models" / m.merge / "model.pt"
+            merge = trained / m.merge / "model.pt"
         elif m.base is not None:
             from .unidrive import UNIDRIVE_DISTANCE_M, UniDriveWarp
 
             d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
-                ckpt, study, out / "models" / m.name, device=device, progress=progress)
+                ckpt, study, trained / m.name, device=device, progress=progress)
             warp = UniDriveWarp(h_src, d)
         elif not ckpt.is_file():
             if progress:
@@ -274,7 +289,8 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
         else:  # a finished model is reused only if the study still asks for the same training
             from ..train.loop import config_differences, load_checkpoint
 
-            diff = config_differences(load_checkpoint(ckpt)["config"],
+            loaded = load_checkpoint(ckpt)
+            diff = config_differences(loaded["config"],
                                       train_pkg.load_config(study.config, list(m.overrides)), source=str(ckpt))
             if diff:
                 raise ConfigError(f"{ckpt} was trained with other settings than {study.source} now gives "
@@ -282,7 +298,7 @@ def run_sweep(study_path, out_dir=None, *, device: str = "auto", progress: bool 
         todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
         if not todo:
             continue
-        model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device))
+        model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device), loaded=loaded)
         other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
         for h in todo:  # the checkpoints are read once per model, not once per height
             testing.evaluate_checkpoint(ckpt, study.data, h, out / "tests" / m.name / f"height{h}", device=device,

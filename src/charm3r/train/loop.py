@@ -127,8 +127,10 @@ def config_differences(saved: dict, cfg: Config, *, source: str) -> list[str]:
     return [f"{s}.{k}" for s in new for k in new[s] if old.get(s, {}).get(k) != new[s][k]]
 
 
-def model_from_checkpoint(path, device="cpu") -> tuple[Detector, Config]:
-    ckpt = load_checkpoint(path)
+def model_from_checkpoint(path, device="cpu", *, loaded: dict | None = None) -> tuple[Detector, Config]:
+    """The detector and config saved in ``path``; ``loaded`` is that file's ``load_checkpoint`` if the
+    caller has already read it."""
+    ckpt = load_checkpoint(path) if loaded is None else loaded
     cfg = config_from_dict(ckpt["config"], source=str(path))
     model = Detector(config=cfg.model)
     model.load_state_dict(ckpt["model"])
