@@ -7,9 +7,9 @@ import pytest
 import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
-from charm3r.study.report import by_height_md, table_md
 from charm3r.model.ground import FUSED_DEPTH_MODES
-from charm3r.study.sweep import FUSED, MERGED, METHODS, Study, plan, run_sweep
+from charm3r.study.report import by_height_md, method_styles, table_md
+from charm3r.study.sweep import FUSED, MERGED, METHODS, WARPED, Study, plan, run_sweep
 
 from test_train import REPO, tiny_overrides
 
@@ -53,6 +53,15 @@ def test_branch_mde_columns_follow_the_trained_depth_mode():
         cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", ov)
         assert (name in FUSED) == (cfg.model.depth_mode in FUSED_DEPTH_MODES), name
     assert set(MERGED) <= FUSED and {"source", "deviant", "plucker", "ground"}.isdisjoint(FUSED)
+
+
+def test_every_method_of_the_full_study_gets_its_own_line_style():
+    # the main study has 11 methods and matplotlib's default cycle only 10 colours
+    names = [*METHODS, *WARPED, *MERGED]
+    styles = method_styles(names)
+    assert len(names) > 10 and list(styles) == names
+    assert len({v["color"] for v in styles.values()}) == len(names)  # 16 distinct colours
+    assert {v["linestyle"] for v in styles.values()} == {"-", "--"}
 
 
 def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monkeypatch):

@@ -125,11 +125,23 @@ def _plt():
     return plt
 
 
+def method_styles(methods) -> dict[str, dict]:
+    """A distinct matplotlib style per method, for up to 20: tab20's ten dark hues with solid lines,
+    then its ten light ones dashed with another marker (the default cycle repeats after ten)."""
+    from matplotlib import colormaps
+
+    tab20 = colormaps["tab20"].colors
+    order = [*range(0, 20, 2), *range(1, 20, 2)]
+    return {m: {"color": tab20[order[i % 20]], "linestyle": "-" if i % 20 < 10 else "--",
+                "marker": "o" if i % 20 < 10 else "^"} for i, m in enumerate(methods)}
+
+
 def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> None:
     """One line per method (the median over seeds) against the height change (paper figure 7)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for m in dict.fromkeys(r["method"] for r in rows):
+    fig, ax = plt.subplots(figsize=(7.5, 4))
+    styles = method_styles(dict.fromkeys(r["method"] for r in rows))
+    for m, style in styles.items():
         hs = sorted({int(r["dh_inches"]) for r in rows if r["method"] == m})
         ys = []
         for h in hs:
@@ -137,11 +149,13 @@ def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> 
             vals = [v for v in vals if v == v]
             ys.append(statistics.median(vals) if vals else float("nan"))
         # the Oracle is one model per height: points, not a line through heights it was not tested at
-        ax.plot(hs, ys, marker="s" if m == "oracle" else "o", linestyle="none" if m == "oracle" else "-", label=m)
+        if m == "oracle":
+            style = {**style, "marker": "s", "linestyle": "none"}
+        ax.plot(hs, ys, label=m, **style)
     ax.set_xlabel("height change dH (inches)")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     _save(fig, path)
 
@@ -152,6 +166,7 @@ def plot_analysis(docs: dict, path: Path, key: str, xlabel: str, heights) -> Non
     plt = _plt()
     fig, axes = plt.subplots(1, len(heights), figsize=(4.5 * len(heights), 3.6), squeeze=False)
     methods = list(dict.fromkeys(k[0] for k in docs))
+    styles = method_styles(methods)
     for ax, h in zip(axes[0], heights):
         for m in methods:
             curves = [json.loads(Path(p).read_text()).get(key) for (mm, _, hh), p in docs.items()
@@ -160,7 +175,7 @@ def plot_analysis(docs: dict, path: Path, key: str, xlabel: str, heights) -> Non
             if not curves:
                 continue
             xs = list(curves[0])
-            ax.plot(range(len(xs)), [statistics.median(c[x] for c in curves) for x in xs], marker="o", label=m)
+            ax.plot(range(len(xs)), [statistics.median(c[x] for c in curves) for x in xs], label=m, **styles[m])
             ax.set_xticks(range(len(xs)), xs)
         ax.set_title(f"dH = {h:+d} in" if h else "dH = 0")
         ax.set_xlabel(xlabel)
