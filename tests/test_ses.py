@@ -106,9 +106,10 @@ def test_conv_shapes_groups_and_errors():
         ses_convert(nn.Sequential(nn.Conv2d(3, 4, 3, padding=0)))
 
 
-def test_ses_backbone_projects_over_scales():
+@pytest.mark.parametrize("name", ["regnetx_002_ses", "dla34_ses"])  # the cpu preset's and the paper's
+def test_ses_backbone_projects_over_scales(name):
     torch.manual_seed(0)
-    bb = build_backbone("regnetx_002_ses")
+    bb = build_backbone(name)
     assert isinstance(bb, SESBackbone)
     convs = [m for m in bb.modules() if isinstance(m, nn.Conv2d)]
     assert convs and all(c.kernel_size == (1, 1) for c in convs)  # every k x k conv became SES
