@@ -91,9 +91,12 @@ def test_relu_off_handles_negative_denominator_without_nan():
     z_on = ground_depth(v_b, 353.9, 80.0, 1.5, relu=True, far_depth_m=200.0)
     z_off = ground_depth(v_b, 353.9, 80.0, 1.5, relu=False, far_depth_m=200.0)
     assert torch.isfinite(z_on).all() and torch.isfinite(z_off).all()
-    assert float(z_on[0]) == 200.0 and float(z_on[1]) == 200.0
-    assert float(z_off[0]) == pytest.approx(-1.5 * 353.9 / 20)  # the sign is kept
-    assert float(z_off[3]) == pytest.approx(float(z_on[3])) == pytest.approx(1.5 * 353.9 / 120)
+    on, off = z_on.detach(), z_off.detach()
+    assert float(on[0]) == 200.0 and float(on[1]) == 200.0
+    assert float(off[0]) == pytest.approx(-1.5 * 353.9 / 20)  # the sign is kept
+    assert float(off[3]) == pytest.approx(float(on[3])) == pytest.approx(1.5 * 353.9 / 120)
+    # where the disparity is above the floor the two are the same numbers (why no_relu can equal CHARM3R)
+    assert torch.equal(off[2:], on[2:])
     (z_off.sum() + z_on.sum()).backward()
     assert torch.isfinite(v_b.grad).all()
 
