@@ -46,7 +46,7 @@ def test_ground_depth_uses_each_images_camera_height():
     boxes = torch.tensor([[0, 100, 80, 160, 120], [1, 100, 80, 160, 120.0]])
     out = m(torch.zeros(2, 3, 192, 448), boxes, torch.tensor([0, 0]), K, HEIGHTS)["rois"]
     # same pixels, same features (zero images), different heights: depth scales with H
-    ratio = out["z_ground"][1] / out["z_ground"][0]
+    ratio = (out["z_ground"][1] / out["z_ground"][0]).detach()
     assert float(ratio) == pytest.approx(2.273 / 1.511, rel=1e-5)
 
 
