@@ -1,6 +1,7 @@
 """The height sweep: planning, resuming a killed sweep, the report files."""
 
 import csv
+from pathlib import Path
 
 import pytest
 
@@ -53,6 +54,22 @@ def test_branch_mde_columns_follow_the_trained_depth_mode():
         cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", ov)
         assert (name in FUSED) == (cfg.model.depth_mode in FUSED_DEPTH_MODES), name
     assert set(MERGED) <= FUSED and {"source", "deviant", "plucker", "ground"}.isdisjoint(FUSED)
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "configs" / "studies").glob("*.yaml")), ids=lambda p: p.name)
+def test_every_shipped_study_gives_valid_training_configs(path):
+    # a typo in a study file or in a method's overrides fails here, not an hour into a sweep
+    from charm3r.study.sweep import _trained
+
+    study = Study.load(path)
+    assert study.methods and Path(study.config).is_file()
+    if study.generate is not None:
+        study.generate_config()
+    for method in study.methods:
+        if method in METHODS:
+            m = _trained(study, method, study.seeds[0], (0,), ())
+            cfg = train_pkg.load_config(study.config, list(m.overrides))
+            assert cfg.train.seed == study.seeds[0] and str(cfg.data.root) == study.data
 
 
 def test_every_method_of_the_full_study_gets_its_own_line_style():
