@@ -8,9 +8,8 @@ import pytest
 import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
-from charm3r.model.ground import FUSED_DEPTH_MODES
 from charm3r.study.report import by_height_md, method_styles, table_md
-from charm3r.study.sweep import FUSED, MERGED, METHODS, WARPED, Study, plan, run_sweep
+from charm3r.study.sweep import MERGED, METHODS, WARPED, Study, _trained, plan, run_sweep
 
 from test_train import REPO, tiny_overrides
 
@@ -47,20 +46,9 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
         plan(Study.load(bad))
 
 
-def test_branch_mde_columns_follow_the_trained_depth_mode():
-    # a method reports the two branches' MDE exactly when its trained config fuses two depths
-    for name, (overrides, _, _) in METHODS.items():
-        ov = [o.replace("{ses}", "regnetx_002_ses") for o in overrides]
-        cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", ov)
-        assert (name in FUSED) == (cfg.model.depth_mode in FUSED_DEPTH_MODES), name
-    assert set(MERGED) <= FUSED and {"source", "deviant", "plucker", "ground"}.isdisjoint(FUSED)
-
-
 @pytest.mark.parametrize("path", sorted((REPO / "configs" / "studies").glob("*.yaml")), ids=lambda p: p.name)
 def test_every_shipped_study_gives_valid_training_configs(path):
     # a typo in a study file or in a method's overrides fails here, not an hour into a sweep
-    from charm3r.study.sweep import _trained
-
     study = Study.load(path)
     assert study.methods and Path(study.config).is_file()
     if study.generate is not None:
@@ -124,7 +112,7 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
 
     tuned = json.loads((a / "models" / "unidrive_pp-s0" / "distance.json").read_text())
     assert tuned["calibration_heights"] == [30]  # training-split frames only: no test frame is used
-    assert all(r["mde_reg"] == "" for r in rows if r["method"] == "source")
+    assert all(r["mde_reg"] == "" for r in rows if r["method"] in ("source", "unidrive", "unidrive_pp"))
     assert all(r["mde_reg"] != "" for r in rows if r["method"] == "charm3r")
     for f in ("table.md", "by_height.md", "error_analysis.md", "mde.png", "ap3d_70.png", "ap3d_50.png", "ap_by_distance.png",
               "ap_by_iou.png", "qualitative_h30.png"):

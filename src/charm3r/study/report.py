@@ -132,8 +132,11 @@ def method_styles(methods) -> dict[str, dict]:
 
     tab20 = colormaps["tab20"].colors
     order = [*range(0, 20, 2), *range(1, 20, 2)]
-    return {m: {"color": tab20[order[i % 20]], "linestyle": "-" if i % 20 < 10 else "--",
-                "marker": "o" if i % 20 < 10 else "^"} for i, m in enumerate(methods)}
+    styles = {}
+    for i, m in enumerate(methods):
+        light = i % 20 >= 10
+        styles[m] = {"color": tab20[order[i % 20]], "linestyle": "--" if light else "-", "marker": "^" if light else "o"}
+    return styles
 
 
 def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> None:

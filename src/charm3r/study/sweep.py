@@ -34,7 +34,6 @@ import yaml
 from .._io import atomic_write_text
 from ..data import available_heights
 from ..errors import ConfigError
-from ..model.ground import FUSED_DEPTH_MODES
 
 # name -> (config overrides, training heights or None for the study's [0], per-height oracle)
 SES_BACKBONE = "model.backbone={ses}"  # filled in with the study config's backbone + "_ses"
@@ -59,14 +58,6 @@ WARPED = {"unidrive": "fixed", "unidrive_pp": "tuned"}
 # the offline merge (Table 6): the Source and ground-only models' depths averaged on Source's detections
 MERGED = {"offline_merge": ("source", "ground")}
 
-
-def _depth_mode(overrides) -> str | None:
-    modes = [o.split("=", 1)[1] for o in overrides if o.startswith("model.depth_mode=")]
-    return modes[-1] if modes else None
-
-
-# the methods whose results carry the regressed and ground branches' MDE: a fused depth mode, or a merge
-FUSED = {m for m, (ov, _, _) in METHODS.items() if _depth_mode(ov) in FUSED_DEPTH_MODES} | set(MERGED)
 ALL_METHODS = (*METHODS, *WARPED, *MERGED)
 ORACLE_HEIGHTS = (-27, 30)
 RESULT_COLUMNS = ("method", "seed", "dh_inches", "ap3d_70", "ap3d_50", "apbev_70", "ap2d_70", "mde_mean",
@@ -322,8 +313,8 @@ def collect_results(out: Path, models: list[Model]) -> list[dict]:
                          **{k: f"{car[k]:.2f}" for k in ("ap3d_70", "ap3d_50", "apbev_70", "ap2d_70")},
                          "mde_mean": f"{doc['mde']['all']['mean']:.4f}",
                          "mde_median": f"{doc['mde']['all']['median']:.4f}",
-                         "mde_reg": _mde(doc.get("mde_reg")) if m.method in FUSED else "",
-                         "mde_ground": _mde(doc.get("mde_ground")) if m.method in FUSED else ""})
+                         # present only for fused depths and merges (testing.evaluate_checkpoint decides)
+                         "mde_reg": _mde(doc.get("mde_reg")), "mde_ground": _mde(doc.get("mde_ground"))})
     rows.sort(key=lambda r: (ALL_METHODS.index(r["method"]), r["seed"], r["dh_inches"]))
     return rows
 
