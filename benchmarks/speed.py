@@ -95,10 +95,11 @@ def main() -> int:
 
     def train_step(model, opt, b):
         b = {k: v.to(dev) for k, v in b.items()}
-        boxes, cls, _ = gather_rois(b)
+        boxes, cls, _, cells = gather_rois(b)
         with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out = model(b["image"], boxes, cls, b["K"], b["cam_height"])
-        terms = loss_terms(out, b)
+            out = model(b["image"], boxes, cls, b["K"], b["cam_height"],
+                        roi_cells=cells if cfg.train.rois == "predicted" else None)
+        terms = loss_terms(out, b, bottom_weight=cfg.loss.bottom_weight)
         loss = sum(terms[k] for k in TERMS)
         opt.zero_grad()
         loss.backward()

@@ -57,19 +57,6 @@ def test_bad_config_and_backbone():
         Detector(config=DetectorConfig(backbone="no_such_net"))
 
 
-def test_local_backbone_weights_load(tmp_path):
-    from charm3r.model.backbone import build_backbone
-
-    a = build_backbone("resnet18")
-    torch.save(a.state_dict(), tmp_path / "w.pt")
-    b = build_backbone("resnet18", weights_path=str(tmp_path / "w.pt"))
-    for (k, va), vb in zip(a.state_dict().items(), b.state_dict().values()):
-        torch.testing.assert_close(va, vb)
-    torch.save({"unrelated": torch.zeros(1)}, tmp_path / "bad.pt")
-    with pytest.raises(ConfigError, match="no parameter matches"):
-        build_backbone("resnet18", weights_path=str(tmp_path / "bad.pt"))
-
-
 def test_plucker_input_sees_the_camera_height():
     torch.manual_seed(0)
     m = Detector(config=DetectorConfig(plucker=True, depth_mode="regress")).eval()

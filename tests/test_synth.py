@@ -202,3 +202,56 @@ def test_pitch_jitter_is_written_into_the_calib(tmp_path):
         want = build_scene("train", scene_seed(cfg, "train", i), pitch_jitter_deg=3.0).pitch_rad
         assert cam.pitch_rad == pytest.approx(want, abs=1e-9)
     assert all(0 < abs(p) <= math.radians(3.0) for p in pitches)
+
+
+def test_frames_of_a_scene_follow_the_ego_lane(tmp_path):
+    """Several frames per scene: the camera moves along the road, each frame at every height,
+    frame ids scene * n + f, and a parked object's label moves by the camera's motion exactly."""
+    import math
+
+    cfg = GenerateConfig(train_scenes=2, val_scenes=1, train_heights=(0, 30), val_heights=(0,), seed=3,
+                         train_frames_per_scene=3, frame_step_m=4.0)
+    generate(tmp_path, cfg, workers=1, progress=False)
+    assert (tmp_path / "ImageSets" / "train.txt").read_text().split() == [f"{i:06d}" for i in range(6)]
+    assert (tmp_path / "ImageSets" / "val.txt").read_text().split() == ["000000"]
+    for dh in (0, 30):
+        assert len(MultiHeightDataset(tmp_path, split="train", dh_inches=dh)) == 6
+    scene = build_scene("train", scene_seed(cfg, "train", 1), frames=3, frame_step_m=4.0)
+    assert len(scene.ego_poses) == 3 and scene.ego_poses[0] == (0.0, 0.0, 0.0)
+    ds = MultiHeightDataset(tmp_path, split="train", dh_inches=0)
+    first, last = ds[3], ds[5]  # scene 1, frames 0 and 2
+    x0, y0, yaw = scene.ego_poses[2]
+    assert math.hypot(x0, y0) == pytest.approx(8.0, abs=0.05)  # 8 m of road (an arc when curved)
+    c, s = math.cos(yaw), math.sin(yaw)
+    moved = 0
+    for o in first.objects:
+        # the same world point seen from the third pose: translate, then rotate by -yaw
+        wx, wy = o.location[0], o.location[2]
+        ex, ey = c * (wx - x0) + s * (wy - y0), -s * (wx - x0) + c * (wy - y0)
+        same = [p for p in last.objects if p.cls == o.cls and np.allclose(p.location[[0, 2]], [ex, ey], atol=1e-6)]
+        if same:
+            assert same[0].rotation_y == pytest.approx(
+                (o.rotation_y + yaw + math.pi) % (2 * math.pi) - math.pi, abs=1e-9)
+            moved += 1
+    assert moved >= 2
+
+
+def test_one_frame_per_scene_is_the_old_dataset():
+    """The default (one frame) builds the same scene from a seed as before frames existed."""
+    cfg = GenerateConfig(seed=5)
+    a = build_scene("train", scene_seed(cfg, "train", 0))
+    assert a.ego_poses == ((0.0, 0.0, 0.0),)
+    layout = repr([(o.cls, o.xy, o.yaw, o.dims_hwl.tolist() if hasattr(o.dims_hwl, "tolist") else o.dims_hwl)
+                   for o in a.objects])
+    # the digest of this layout as the code before multi-frame scenes built it
+    assert hashlib.sha256(layout.encode()).hexdigest() == \
+        "66b167dbba8166deaf647a7d9173757ba97743622b83217ce4b0f184d18e79cf"
+    several = build_scene("train", scene_seed(cfg, "train", 0), frames=4)
+    # nothing stands where a later frame puts the camera
+    from charm3r.synth.parts import footprints_overlap
+    from charm3r.synth.scene import EGO_CLEARANCE
+
+    for x, y, yaw in several.ego_poses:
+        rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+        box = EGO_CLEARANCE @ rot.T + [x, y]
+        assert not any(footprints_overlap(box, o.footprint(0.0)) for o in several.objects)

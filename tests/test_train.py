@@ -86,21 +86,58 @@ def test_learning_rate_schedule():
     assert learning_rate(cfg, 60, 10) == pytest.approx(1e-5)
 
 
-def test_hierarchical_task_weights():
+def test_hierarchical_task_weights_follow_gups_rule():
     parents = {"a": (), "b": ("a",)}
     w = HierarchicalTaskWeights(total_epochs=11, window=3, parents=parents)
     assert w.end_epoch(0, {"a": 10.0, "b": 5.0}) == {"a": 1.0, "b": 0.0}
     assert w.end_epoch(1, {"a": 8.0, "b": 5.0})["b"] == 0.0  # window not full yet
-    # first full window [10, 8, 6]: a fell 2 per epoch; that is the reference rate, so a's progress is 0
+    # first full window [10, 8, 6]: lag-2 decrease 4 = init_diff, c = 0; t = (3 - 3) / 8 = 0 -> 0 ** 1
     assert w.end_epoch(2, {"a": 6.0, "b": 5.0})["b"] == 0.0
-    # window [8, 6, 5.5]: a falls 1.25 per epoch, progress 1 - 1.25 / 2 = 0.375; t = (4 - 3) / (11 - 3)
-    out = w.end_epoch(3, {"a": 5.5, "b": 4.0})
-    assert out["b"] == pytest.approx(0.375 ** (1 - 1 / 8))
-    assert w.end_epoch(10, {"a": 5.5, "b": 4.0})["b"] == 1.0  # every weight is 1 at the end
+    # window [8, 6, 5.5]: decrease 2.5, c = 1 - 2.5 / 4 = 0.375; t = (4 - 3) / 8 = 0.125
+    assert w.end_epoch(3, {"a": 5.5, "b": 4.0})["b"] == pytest.approx(0.125 ** (1 - 0.375))
+    # window [6, 5.5, 5.5]: decrease 0.5, c = 0.875; t = 2 / 8. GUP's weight is at least t ...
+    assert w.end_epoch(4, {"a": 5.5, "b": 4.0})["b"] == pytest.approx(0.25 ** 0.125)
+    # ... and 1 as soon as the parent is flat (c = 1), long before the end
+    assert w.end_epoch(5, {"a": 5.5, "b": 4.0})["b"] == 1.0
     state = w.state_dict()
     w2 = HierarchicalTaskWeights(total_epochs=11, window=3, parents=parents)
     w2.load_state_dict(state)
-    assert w2.end_epoch(4, {"a": 5.4, "b": 4.0}) == w.end_epoch(4, {"a": 5.4, "b": 4.0})
+    assert w2.end_epoch(6, {"a": 5.4, "b": 4.0}) == w.end_epoch(6, {"a": 5.4, "b": 4.0})
+
+
+def test_hierarchical_task_weights_mean_of_lag2_decreases_over_five_epochs():
+    parents = {"p": (), "q": (), "child": ("p", "q")}
+    w = HierarchicalTaskWeights(total_epochs=25, window=5, parents=parents)
+    # p: 10 9 7 6 5 -> lag-2 decreases 3, 3, 2 -> mean 8/3 (init); q flat -> init 0 -> c = 0 by rule
+    for e, (p, q) in enumerate([(10, 1), (9, 1), (7, 1), (6, 1), (5, 1)]):
+        out = w.end_epoch(e, {"p": p, "q": q, "child": 0.0})
+    assert w.init_diff["p"] == pytest.approx(8 / 3) and w.init_diff["q"] == 0.0
+    assert out["child"] == 0.0  # t = 0
+    # p: 9 7 6 5 4.5 -> decreases 3, 2, 1.5 -> mean 6.5/3; c_p = 1 - 6.5/8; t = (6 - 5) / 20
+    out = w.end_epoch(5, {"p": 4.5, "q": 1, "child": 0.0})
+    c = (1 - 6.5 / 8) * 0.0
+    assert out["child"] == pytest.approx(0.05 ** (1 - c)) == pytest.approx(0.05)
+
+
+def test_a_parent_whose_first_rate_is_noise():
+    """size3d's first window is noise (a child at weight 0 barely moves); once it is flat again
+    GUP's rule gives depth weight 1, and while it falls a weight near 0 (c far below 0), as the
+    authors' code does. The inverted rule also zeroes a child whose parent merely keeps its first rate."""
+    parents = {"s": (), "depth": ("s",)}
+    w = HierarchicalTaskWeights(total_epochs=20, window=3, parents=parents)
+    for e, s in enumerate([2.0, 2.0, 1.9995]):  # first lag-2 decrease +0.0005: noise
+        w.end_epoch(e, {"s": s, "depth": 0.0})
+    out = w.end_epoch(3, {"s": 1.5, "depth": 0.0})  # decrease 0.5 = 1000x the first: c = -999
+    assert out["depth"] == pytest.approx((1 / 17) ** 1000) and out["depth"] < 1e-100
+    w.end_epoch(4, {"s": 1.5, "depth": 0.0})
+    out = w.end_epoch(5, {"s": 1.5, "depth": 0.0})  # window [1.5, 1.5, 1.5]: c = 1
+    assert out["depth"] == 1.0
+    # a parent that falls exactly at its first rate: GUP gives t, the inverted rule 0
+    for rule, expect in (("gup", 1 / 8), ("inverted", 0.0)):
+        v = HierarchicalTaskWeights(total_epochs=11, window=3, parents=parents, rule=rule)
+        for e, s in enumerate([10.0, 9.0, 8.0, 7.0]):
+            out = v.end_epoch(e, {"s": s, "depth": 0.0})
+        assert out["depth"] == pytest.approx(expect)
 
 
 def _rows(path):

@@ -16,10 +16,14 @@ def _cmd_generate(args) -> int:
     cfg = GenerateConfig(preset=args.preset, train_scenes=args.train_scenes, val_scenes=args.val_scenes,
                          train_heights=tuple(parse_heights(args.train_heights)),
                          val_heights=tuple(parse_heights(args.val_heights)), seed=args.seed,
-                         pitch_jitter_deg=args.pitch_jitter, shadows=not args.no_shadows)
+                         pitch_jitter_deg=args.pitch_jitter, shadows=not args.no_shadows,
+                         train_frames_per_scene=args.frames_per_scene,
+                         val_frames_per_scene=args.val_frames_per_scene or args.frames_per_scene,
+                         frame_step_m=args.frame_step)
     shard = parse_shard(args.shard)
-    print(f"rendering {estimate_frames(cfg)} frames ({cfg.train_scenes} train + {cfg.val_scenes} val "
-          f"scenes, preset {cfg.preset}) into {args.out}", file=sys.stderr)
+    print(f"rendering {estimate_frames(cfg)} frames ({cfg.train_scenes} train scenes x "
+          f"{cfg.train_frames_per_scene} frames + {cfg.val_scenes} val scenes x {cfg.val_frames_per_scene}, "
+          f"preset {cfg.preset}) into {args.out}", file=sys.stderr)
     manifest = generate(args.out, cfg, workers=args.workers, shard=shard, progress=not args.quiet)
     if manifest is None:
         print(f"shard {args.shard} done; run the other shards to complete {args.out}", file=sys.stderr)
@@ -112,6 +116,32 @@ def _cmd_predict(args) -> int:
     return 0
 
 
+def _cmd_curve(args) -> int:
+    from .study.recipe import learning_curve
+
+    out = Path(args.out) if args.out else Path(args.run) / "curve.csv"
+    plot = Path(args.plot) if args.plot else out.with_suffix(".png")
+    rows = learning_curve(args.run, args.data, out, dh_inches=args.height, device=args.device,
+                          progress=not args.quiet, plot=plot)
+    print(" | ".join(rows[0]) if rows else "")
+    for r in rows:
+        print(" | ".join(r.values()))
+    print(f"{len(rows)} points: {out}, {plot}", file=sys.stderr)
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from .study.recipe import compare_models, parse_named
+
+    rows = compare_models(parse_named(args.models), args.data, args.out, args.work, dh_inches=args.height,
+                          device=args.device, progress=not args.quiet)
+    print(" | ".join(rows[0]))
+    for r in rows:
+        print(" | ".join(r.values()))
+    print(f"{args.out}", file=sys.stderr)
+    return 0
+
+
 def _cmd_sweep(args) -> int:
     from .study.sweep import run_sweep
 
@@ -138,6 +168,13 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--shard", default="0/1", help="i/n: render only every n-th scene, from the i-th")
     g.add_argument("--pitch-jitter", type=float, default=0.0, metavar="DEG",
                    help="per-scene camera pitch drawn in +-DEG (default 0, the paper's setting)")
+    g.add_argument("--frames-per-scene", type=int, default=1, metavar="N",
+                   help="camera poses per scene, --frame-step apart along the ego lane, each rendered at "
+                        "every height (default 1; the paper's data has 10)")
+    g.add_argument("--val-frames-per-scene", type=int, default=None, metavar="N",
+                   help="the same for the val split (default: --frames-per-scene)")
+    g.add_argument("--frame-step", type=float, default=3.0, metavar="M",
+                   help="metres between a scene's frames (default 3)")
     g.add_argument("--no-shadows", action="store_true")
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate)
@@ -205,6 +242,26 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--device", default="auto")
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
+
+    cu = sub.add_parser("curve", help="a run's learning curve: test each kept snapshot on the val split")
+    cu.add_argument("run", help="run folder trained with train.snapshot_every_steps")
+    cu.add_argument("--data", required=True, help="multi-height dataset root (its val split is tested)")
+    cu.add_argument("--height", type=int, default=0, help="height change in inches (default 0)")
+    cu.add_argument("--out", default=None, help="CSV to write (default RUN/curve.csv)")
+    cu.add_argument("--plot", default=None, help="PNG to write (default: the CSV's name with .png)")
+    cu.add_argument("--device", default="auto")
+    cu.add_argument("--quiet", action="store_true")
+    cu.set_defaults(func=_cmd_curve)
+
+    co = sub.add_parser("compare", help="named models side by side at one height (the recipe table)")
+    co.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
+    co.add_argument("--data", required=True, help="multi-height dataset root (its val split is tested)")
+    co.add_argument("--height", type=int, default=0, help="height change in inches (default 0)")
+    co.add_argument("--out", required=True, help="CSV to write, e.g. docs/results/recipe/dh0.csv")
+    co.add_argument("--work", default="runs/compare", help="where each test's predictions are kept (reused)")
+    co.add_argument("--device", default="auto")
+    co.add_argument("--quiet", action="store_true")
+    co.set_defaults(func=_cmd_compare)
     return p
 
 

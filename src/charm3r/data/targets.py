@@ -1,7 +1,12 @@
 """Training targets of the GUP-style detector from KITTI-format objects of one (augmented) image.
 
 Kept objects follow the paper's recipe: classes Car, Pedestrian, Cyclist, 2D height >= 25 px,
-truncation <= 0.5, occlusion <= 2, depth >= 2 m, at most 50 per image.
+truncation <= 0.5, occlusion <= 2, depth >= 2 m, at most 50 per image. GUP applies these rules to
+the **original** labels, before augmentation (``filter_on: original``, the default): an object
+that a crop shrinks below 25 px stays a positive. The caller filters first
+(:func:`keep_for_training`) and :func:`build_targets` then drops only what the warp put out of
+view. The heatmap peaks at the projected 3D centre (``heatmap_centre: 3d``, the authors' CARLA
+configs' ``use_3d_center``) or at the 2D box centre.
 """
 
 from __future__ import annotations
@@ -17,14 +22,29 @@ from .kitti import Object3D
 TARGET_CLASSES = ("Car", "Pedestrian", "Cyclist")
 
 
+FILTER_ON = ("original", "augmented")
+HEATMAP_CENTRES = ("3d", "2d")
+
+
 @dataclass(frozen=True)
 class TargetConfig:
+    """``filter_on``: apply the label rules to the original labels (GUP) or to the augmented ones
+    (this toolkit's earlier behaviour, for the ablation); ``heatmap_centre``: ``3d`` or ``2d``."""
+
     stride: int = 4
     max_objects: int = 50
     min_height_px: float = 25.0
     max_truncation: float = 0.5
     max_occlusion: int = 2
     min_depth_m: float = 2.0
+    filter_on: str = "original"
+    heatmap_centre: str = "3d"
+
+    def __post_init__(self):
+        if self.filter_on not in FILTER_ON:
+            raise ValueError(f"filter_on must be one of {FILTER_ON}, got {self.filter_on!r}")
+        if self.heatmap_centre not in HEATMAP_CENTRES:
+            raise ValueError(f"heatmap_centre must be one of {HEATMAP_CENTRES}, got {self.heatmap_centre!r}")
 
 
 def gaussian_radius(h: float, w: float, min_overlap: float = 0.7) -> float:
@@ -59,12 +79,18 @@ def keep_for_training(o: Object3D, cfg: TargetConfig) -> bool:
             and o.location[2] >= cfg.min_depth_m)
 
 
-def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetConfig = TargetConfig()) -> dict:
+def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetConfig = TargetConfig(), *,
+                  filtered: bool = False) -> dict:
     """Dense and per-object targets; per-object arrays are padded to ``max_objects`` with ``mask``.
 
-    Per object: ``box2d`` (px), ``cls``, ``index`` (flat stride-``s`` cell of the 2D centre),
-    ``offset2d`` (sub-cell offset), ``size2d`` (w, h px), ``offset3d`` (projected 3D centre minus
-    2D centre, over the 2D size), ``depth_m``, ``dims_hwl``, ``heading_bin``/``heading_res`` (alpha).
+    ``filtered``: the objects already passed :func:`keep_for_training` (on the original labels);
+    otherwise the rules are applied here, to ``objects`` as given. Either way an object is dropped
+    when its 2D box has no area in the image or its heatmap centre lies outside the map.
+
+    Per object: ``box2d`` (px), ``cls``, ``index`` (flat stride-``s`` cell of the heatmap centre),
+    ``offset2d`` (2D box centre minus that cell, in cells), ``size2d`` (w, h px), ``offset3d``
+    (projected 3D centre minus 2D centre, over the 2D size), ``depth_m``, ``dims_hwl``,
+    ``heading_bin``/``heading_res`` (alpha), ``bottom_v`` (row of the projected bottom centre, px).
     """
     H, W = image_hw
     h, w = H // cfg.stride, W // cfg.stride
@@ -74,27 +100,34 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
          "offset2d": np.zeros((n, 2), np.float32), "size2d": np.zeros((n, 2), np.float32),
          "offset3d": np.zeros((n, 2), np.float32), "depth_m": np.zeros(n, np.float32),
          "dims_hwl": np.zeros((n, 3), np.float32), "heading_bin": np.zeros(n, np.int64),
-         "heading_res": np.zeros(n, np.float32)}
-    kept = [o for o in objects if keep_for_training(o, cfg)][:n]
-    for k, o in enumerate(kept):
+         "heading_res": np.zeros(n, np.float32), "bottom_v": np.zeros(n, np.float32)}
+    kept = objects if filtered else [o for o in objects if keep_for_training(o, cfg)]
+    k = 0
+    for o in kept:
+        if k == n:
+            break
         x1, y1, x2, y2 = o.box2d
         bw, bh = x2 - x1, y2 - y1
         c2d = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
-        cell = c2d / cfg.stride
-        ci = np.clip(cell.astype(np.int64), [0, 0], [w - 1, h - 1])
+        c3d = project_points(box3d_center(o.location, o.dims_hwl), K)
+        centre = (c3d if cfg.heatmap_centre == "3d" else c2d) / cfg.stride
+        if bw <= 0 or bh <= 0 or not (0 <= centre[0] < w and 0 <= centre[1] < h):
+            continue  # cropped out of view, or its peak would fall off the map
+        ci = np.clip(np.floor(centre).astype(np.int64), [0, 0], [w - 1, h - 1])
         ci_cls = TARGET_CLASSES.index(o.cls)
         r = max(0, int(gaussian_radius(bh / cfg.stride, bw / cfg.stride)))
         draw_gaussian(t["heatmap"][ci_cls], int(ci[0]), int(ci[1]), r)
-        c3d = project_points(box3d_center(o.location, o.dims_hwl), K)
         hb, hr = heading_bin(np.array([o.alpha]))
         t["mask"][k] = True
         t["box2d"][k] = o.box2d
         t["cls"][k] = ci_cls
         t["index"][k] = ci[1] * w + ci[0]
-        t["offset2d"][k] = cell - ci
+        t["offset2d"][k] = c2d / cfg.stride - ci
         t["size2d"][k] = (bw, bh)
         t["offset3d"][k] = (c3d - c2d) / np.maximum([bw, bh], 1.0)
         t["depth_m"][k] = o.location[2]
         t["dims_hwl"][k] = o.dims_hwl
         t["heading_bin"][k], t["heading_res"][k] = hb[0], hr[0]
+        t["bottom_v"][k] = project_points(np.asarray(o.location, np.float64), K)[1]
+        k += 1
     return t

@@ -3,13 +3,12 @@ and a neck that fuses their pyramid into one stride-4 feature map."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ..errors import ConfigError
+from .pretrained import load_backbone_weights
 from .ses import CARLA_SCALES, SESBackbone
 
 
@@ -18,8 +17,10 @@ SES_SUFFIX = "_ses"
 
 def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int = 3,
                    ses_scales: tuple[float, ...] = CARLA_SCALES) -> nn.Module:
-    """A timm model in ``features_only`` mode. ``weights_path``: a local ``state_dict`` file (of the
-    timm model; for an SES backbone the tensors whose shapes match load, e.g. norms and 1x1 convs).
+    """A timm model in ``features_only`` mode. ``weights_path``: ``imagenet`` (the packaged ImageNet
+    weights of ``tf_efficientnet_lite0/1/2``) or a local ``state_dict`` file of the timm model, which
+    must fit it whole (:mod:`charm3r.model.pretrained`); for an SES backbone they load into the
+    plain network before its convolutions are made scale-equivariant.
 
     ``NAME_ses`` (``dla34_ses``, ``regnetx_002_ses``, any timm CNN with 'same'-padded convolutions):
     the timm model ``NAME`` with its ``k x k`` convolutions made scale-equivariant at ``ses_scales``
@@ -33,16 +34,7 @@ def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int 
     except RuntimeError as exc:
         raise ConfigError(f"unknown backbone {name!r}: {exc}") from None
     if weights_path is not None:
-        path = Path(weights_path)
-        if not path.is_file():
-            raise ConfigError(f"backbone weights not found: {path}")
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        state = state.get("state_dict", state) if isinstance(state, dict) else state
-        own = model.state_dict()
-        matched = {k: v for k, v in state.items() if k in own and tuple(v.shape) == tuple(own[k].shape)}
-        if not matched:
-            raise ConfigError(f"{path}: no parameter matches backbone {name!r}")
-        model.load_state_dict(matched, strict=False)
+        load_backbone_weights(model, timm_name, weights_path)
     if ses:
         try:
             model = SESBackbone(model, scales=ses_scales)

@@ -27,12 +27,33 @@ def decode_peaks(heatmap, offset2d, size2d, *, topk: int, stride: int, image_wh)
     ys, xs = (cell // w).to(heat.dtype), (cell % w).to(heat.dtype)
     gather = cell[:, None, :].expand(-1, 2, -1)
     off = offset2d.reshape(B, 2, -1).gather(2, gather)
-    size = torch.exp(size2d.reshape(B, 2, -1).gather(2, gather).clamp(-3.0, 8.0)) * stride
-    cx, cy = (xs + off[:, 0]) * stride, (ys + off[:, 1]) * stride
+    log_size = size2d.reshape(B, 2, -1).gather(2, gather)
+    return scores, classes, boxes_from_cells(xs, ys, off[:, 0], off[:, 1], log_size[:, 0], log_size[:, 1],
+                                             stride=stride, image_wh=image_wh)
+
+
+def boxes_from_cells(xs, ys, off_x, off_y, log_w, log_h, *, stride: int, image_wh):
+    """2D boxes ``(..., 4)`` (x1, y1, x2, y2, input pixels, clipped to the image) predicted at cells
+    ``(xs, ys)`` from the ``offset2d`` and ``size2d`` read there; differentiable in both."""
+    w = torch.exp(log_w.clamp(-3.0, 8.0)) * stride
+    h = torch.exp(log_h.clamp(-3.0, 8.0)) * stride
+    cx, cy = (xs + off_x) * stride, (ys + off_y) * stride
     W, H = image_wh
-    boxes = torch.stack([(cx - size[:, 0] / 2).clamp(0, W - 1), (cy - size[:, 1] / 2).clamp(0, H - 1),
-                         (cx + size[:, 0] / 2).clamp(0, W - 1), (cy + size[:, 1] / 2).clamp(0, H - 1)], dim=-1)
-    return scores, classes, boxes
+    return torch.stack([(cx - w / 2).clamp(0, W - 1), (cy - h / 2).clamp(0, H - 1),
+                        (cx + w / 2).clamp(0, W - 1), (cy + h / 2).clamp(0, H - 1)], dim=-1)
+
+
+def predicted_rois(offset2d, size2d, batch_index, cell_index, *, stride: int, image_wh):
+    """GUP's training ROIs: ``(N, 5)`` (batch, x1, y1, x2, y2) boxes that the dense heads predict at
+    the flat cells ``cell_index (N,)`` of images ``batch_index (N,)`` (the GT heatmap centres).
+    Gradients reach ``offset2d`` and ``size2d`` through the box coordinates."""
+    B, _, h, w = offset2d.shape
+    off = offset2d.reshape(B, 2, -1)[batch_index, :, cell_index]
+    log_size = size2d.reshape(B, 2, -1)[batch_index, :, cell_index]
+    ys, xs = (cell_index // w).to(off.dtype), (cell_index % w).to(off.dtype)
+    boxes = boxes_from_cells(xs, ys, off[:, 0], off[:, 1], log_size[:, 0], log_size[:, 1], stride=stride,
+                             image_wh=image_wh)
+    return torch.cat([batch_index.to(boxes.dtype)[:, None], boxes], dim=1)
 
 
 def decode_heading(heading: torch.Tensor) -> torch.Tensor:

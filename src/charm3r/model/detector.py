@@ -1,9 +1,10 @@
 """GUP Net-style monocular 3D detector with the CHARM3R ground-depth fusion.
 
 Forward (training): images ``(B, 3, H, W)``, per-image intrinsics ``K (B, 3, 3)`` and camera heights
-``cam_height_m (B,)`` of the *input* images (after augmentation), and ROI boxes ``(N, 5)`` (GT 2D
-boxes while training) with their classes. Returns the dense maps and, per ROI, the 3D outputs with
-the regressed, ground and fused depths. Everything is in input-image pixels.
+``cam_height_m (B,)`` of the *input* images (after augmentation), and the ROIs with their classes:
+GUP's, the 2D boxes the dense heads predict at the GT heatmap centres (``roi_cells``), or given
+boxes ``(N, 5)`` (e.g. the GT boxes, ``train.rois: gt``). Returns the dense maps and, per ROI, the 3D
+outputs with the regressed, ground and fused depths. Everything is in input-image pixels.
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ from torch import nn
 
 from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
-from .decode import decode_heading, decode_peaks
+from .decode import decode_heading, decode_peaks, predicted_rois
 from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, fuse_depth, ground_depth
 from .heads import DenseHeads, RoiHead
 
@@ -37,6 +38,13 @@ class DetectorConfig:
 
     ``ses_scales``: the scales of an SES backbone (``backbone: NAME_ses``, DEVIANT); DEVIANT's CARLA
     configs use (0.83, 1.0), its KITTI config (0.83, 0.9, 1.0).
+
+    ``backbone_weights``: ``imagenet`` (the packaged ImageNet weights of ``tf_efficientnet_lite0/1/2``)
+    or a local state-dict file; None trains from scratch.
+
+    ``alpha_init``: ``labels``: training starts alpha at each class's median of the alpha that puts
+    ``v_b`` on the projected GT bottom centre of the training labels (the ``alpha_prior`` buffer,
+    computed by ``charm3r.train``; the head learns the residual); ``zero``: alpha starts at 0.
     """
 
     backbone: str = "regnetx_002"
@@ -49,8 +57,11 @@ class DetectorConfig:
     plucker: bool = False
     ground_stop_grad: bool = True
     ses_scales: tuple[float, ...] = (0.83, 1.0)
+    alpha_init: str = "labels"
 
     def __post_init__(self):
+        if self.alpha_init not in ("labels", "zero"):
+            raise ValueError(f"alpha_init must be labels or zero, got {self.alpha_init!r}")
         if self.depth_mode not in DEPTH_MODES:
             raise ValueError(f"depth_mode must be one of {DEPTH_MODES}, got {self.depth_mode!r}")
         if self.alpha_mode not in ALPHA_MODES:
@@ -58,21 +69,30 @@ class DetectorConfig:
 
 
 class Detector(nn.Module):
-    def __init__(self, *, config: DetectorConfig):
+    def __init__(self, *, config: DetectorConfig, load_backbone_weights: bool = True):
+        """``load_backbone_weights=False`` skips ``config.backbone_weights`` (a checkpoint about to be
+        loaded holds the trained backbone)."""
         super().__init__()
         self.config = config
         in_chans = 3 + (6 if config.plucker else 0)
-        self.backbone = build_backbone(config.backbone, weights_path=config.backbone_weights, in_chans=in_chans,
-                                       ses_scales=config.ses_scales)
+        self.backbone = build_backbone(config.backbone, in_chans=in_chans, ses_scales=config.ses_scales,
+                                       weights_path=config.backbone_weights if load_backbone_weights else None)
         info = self.backbone.feature_info
         self.neck = StrideFourNeck(in_channels=info.channels(), reductions=info.reduction(),
                                    out_channels=config.neck_channels)
         self.dense = DenseHeads(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
         self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
+        # per-class start of alpha (set from the training labels; saved with the model)
+        self.register_buffer("alpha_prior", torch.zeros(len(CLASS_NAMES)))
         # NHWC convolutions: faster with oneDNN on CPUs (benchmarks/speed.py) and the layout tensor cores want
         self.backbone.to(memory_format=torch.channels_last)
         self.neck.to(memory_format=torch.channels_last)
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before alpha_prior existed trained with alpha starting at 0
+        state_dict.setdefault(prefix + "alpha_prior", torch.zeros_like(self.alpha_prior))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def forward_features(self, images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> torch.Tensor:
         """``(B, C, H/4, W/4)`` stride-4 features; with ``plucker`` the 6 ray channels are appended
@@ -110,7 +130,8 @@ class Detector(nn.Module):
         lv_geo = out["h_logvar"][:, 0] + 2 * torch.log(fy / h2d)
         lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
         v_c_ground = v_c.detach() if cfg.ground_stop_grad else v_c
-        v_b = bottom_centre_v(v_c_ground, cv, h2d, out["alpha"][:, 0], mode=cfg.alpha_mode)
+        alpha = out["alpha"][:, 0] + self.alpha_prior[cls_idx]
+        v_b = bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
         z_ground = ground_depth(v_b, fy, cy, H, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
         lam = torch.sigmoid(out["lam"][:, 0])
         z = fuse_depth(cfg.depth_mode, z_geo=z_geo, z_res=z_res, z_ground=z_ground, lam=lam)
@@ -121,13 +142,20 @@ class Detector(nn.Module):
               "learned": torch.logaddexp(lv_reg, lv_g) - math.log(4.0)}[cfg.depth_mode]
         return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
                 "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
-                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": out["alpha"][:, 0]}
+                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": alpha, "v_b": v_b, "box2d": b}
 
-    def forward(self, images, boxes, cls_idx, K, cam_height_m) -> dict:
+    def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> dict:
+        """Dense maps and per-ROI outputs. ``roi_cells (N, 2)`` = (batch, flat stride-4 cell): the ROIs
+        are the boxes the dense heads predict there (GUP's training ROIs; ``boxes`` is then unused);
+        otherwise ``boxes (N, 5)`` are the ROIs."""
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
             feat = feat.float()
             out = self.dense(feat)
+            if roi_cells is not None:
+                h_img, w_img = images.shape[-2:]
+                boxes = predicted_rois(out["offset2d"], out["size2d"], roi_cells[:, 0], roi_cells[:, 1],
+                                       stride=self.roi.stride, image_wh=(w_img, h_img))
             out["rois"] = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float())
         return out
 

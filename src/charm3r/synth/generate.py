@@ -1,7 +1,9 @@
 """``charm3r generate``: the rendered multi-height dataset.
 
-Work is split into units, one per scene; a unit renders its scene at every height of its split
-with the identical object layout and writes, per height, ``image/NNNNNN.png``, ``calib/NNNNNN.txt``
+Work is split into units, one per scene; a unit renders its scene from each of its split's
+``frames_per_scene`` camera poses (``frame_step_m`` apart along the ego lane, as the paper's 10
+frames a scene) at every height of its split with the identical object layout and writes, per
+frame and height, ``image/NNNNNN.png``, ``calib/NNNNNN.txt``
 and (last) ``label/NNNNNN.txt``, each atomically. A unit is done when all its label files exist,
 so a killed run started again redoes only unfinished scenes. Every scene's randomness comes from
 ``SeedSequence(seed, spawn_key=(split, scene))``: the output is the same, byte for byte, whatever
@@ -66,8 +68,16 @@ class GenerateConfig:
     seed: int = 0
     pitch_jitter_deg: float = 0.0
     shadows: bool = True
+    train_frames_per_scene: int = 1
+    val_frames_per_scene: int = 1
+    frame_step_m: float = 3.0
 
     def __post_init__(self):
+        for name in ("train_frames_per_scene", "val_frames_per_scene"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.frame_step_m <= 20:
+            raise ConfigError(f"frame_step_m must be in (0, 20] m, got {self.frame_step_m}")
         if self.preset not in PRESETS:
             raise ConfigError(f"unknown preset {self.preset!r}; choose from {sorted(PRESETS)}")
         for name in ("train_scenes", "val_scenes"):
@@ -86,6 +96,17 @@ class GenerateConfig:
     def scenes(self, split: str) -> int:
         return self.train_scenes if split == "train" else self.val_scenes
 
+    def frames_per_scene(self, split: str) -> int:
+        return self.train_frames_per_scene if split == "train" else self.val_frames_per_scene
+
+    def frame_ids(self, split: str, scene_index: int) -> list[str]:
+        """The frame ids of one scene: ``scene * frames_per_scene + f``."""
+        n = self.frames_per_scene(split)
+        return [frame_id(scene_index * n + f) for f in range(n)]
+
+    def all_frame_ids(self, split: str) -> list[str]:
+        return [frame_id(i) for i in range(self.scenes(split) * self.frames_per_scene(split))]
+
     def to_json(self) -> dict:
         d = asdict(self)
         d["train_heights"], d["val_heights"] = list(self.train_heights), list(self.val_heights)
@@ -101,29 +122,29 @@ def scene_seed(cfg: GenerateConfig, split: str, scene_index: int) -> np.random.S
 
 
 def unit_done(root: Path, cfg: GenerateConfig, split: str, scene_index: int) -> bool:
-    fid = frame_id(scene_index)
     return all((multi_height_dir(root, split, h) / "label" / f"{fid}.txt").is_file()
-               for h in cfg.heights(split))
+               for fid in cfg.frame_ids(split, scene_index) for h in cfg.heights(split))
 
 
 def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, renderer) -> int:
-    """Render one scene at all its split's heights; returns the number of labels written."""
+    """Render one scene's frames at all its split's heights; returns the number of labels written."""
     from .scene import build_scene
 
     preset = PRESETS[cfg.preset]
     scene = build_scene(SPLIT_STYLES[split], scene_seed(cfg, split, scene_index),
-                        pitch_jitter_deg=cfg.pitch_jitter_deg)
+                        pitch_jitter_deg=cfg.pitch_jitter_deg, frames=cfg.frames_per_scene(split),
+                        frame_step_m=cfg.frame_step_m)
     renderer.load(scene)
-    fid = frame_id(scene_index)
     n = 0
-    for dh in cfg.heights(split):
-        camera = Camera.level(preset.K, preset.base_height_m + dh_inches_to_m(dh), scene.pitch_rad)
-        frame = renderer.render(camera)
-        d = multi_height_dir(root, split, dh)
-        atomic_save_image(d / "image" / f"{fid}.png", frame.image)
-        write_calib(d / "calib" / f"{fid}.txt", calib_from_camera(camera))
-        write_label(d / "label" / f"{fid}.txt", frame.objects)  # last: marks the frame complete
-        n += len(frame.objects)
+    for fid, pose in zip(cfg.frame_ids(split, scene_index), scene.ego_poses):
+        for dh in cfg.heights(split):
+            camera = Camera.level(preset.K, preset.base_height_m + dh_inches_to_m(dh), scene.pitch_rad)
+            frame = renderer.render(camera, pose)
+            d = multi_height_dir(root, split, dh)
+            atomic_save_image(d / "image" / f"{fid}.png", frame.image)
+            write_calib(d / "calib" / f"{fid}.txt", calib_from_camera(camera))
+            write_label(d / "label" / f"{fid}.txt", frame.objects)  # last: marks the frame complete
+            n += len(frame.objects)
     return n
 
 
@@ -144,7 +165,9 @@ def _worker_run(args):
 def _check_recipe(root: Path, cfg: GenerateConfig) -> None:
     recipe = root / "generate.json"
     if recipe.is_file():
-        old = json.loads(recipe.read_text())
+        # keys added since the folder was written take their defaults
+        old = GenerateConfig().to_json() | {k: v for k, v in json.loads(recipe.read_text()).items()
+                                            if k in GenerateConfig.__dataclass_fields__}
         new = cfg.to_json()
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         if diff:
@@ -157,7 +180,7 @@ def _check_recipe(root: Path, cfg: GenerateConfig) -> None:
 
 def write_image_sets(root: Path, cfg: GenerateConfig) -> None:
     for split in ("train", "val"):
-        ids = "".join(frame_id(i) + "\n" for i in range(cfg.scenes(split)))
+        ids = "".join(f + "\n" for f in cfg.all_frame_ids(split))
         atomic_write_text(root / "ImageSets" / f"{split}.txt", ids)
 
 
@@ -170,11 +193,12 @@ def write_manifest(root: Path, cfg: GenerateConfig) -> dict:
     for split in ("train", "val"):
         per_class: dict[str, int] = {}
         for dh in cfg.heights(split) if cfg.scenes(split) else ():
-            for i in range(cfg.scenes(split)):
-                for o in read_label(multi_height_dir(root, split, dh) / "label" / f"{frame_id(i)}.txt"):
+            for fid in cfg.all_frame_ids(split):
+                for o in read_label(multi_height_dir(root, split, dh) / "label" / f"{fid}.txt"):
                     key = f"{o.cls}@{dh}"
                     per_class[key] = per_class.get(key, 0) + 1
-        counts[split] = {"scenes": cfg.scenes(split), "frames": cfg.scenes(split) * len(cfg.heights(split)),
+        counts[split] = {"scenes": cfg.scenes(split), "frames_per_scene": cfg.frames_per_scene(split),
+                         "frames": len(cfg.all_frame_ids(split)) * len(cfg.heights(split)),
                          "objects": per_class}
     manifest = {"format": "charm3r-multi-height", "version": __version__, "preset": asdict(preset),
                 "seed": cfg.seed, "train_heights": list(cfg.train_heights),
@@ -191,9 +215,9 @@ def generate(out, cfg: GenerateConfig, *, workers: int = 1, shard: tuple[int, in
 
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
-    for stray in root.rglob(".tmp-*"):  # half-written files of a killed run
-        stray.unlink()
     _check_recipe(root, cfg)
+    for stray in root.rglob(".tmp-*"):  # half-written files of a killed run, once the settings agree
+        stray.unlink()
     write_image_sets(root, cfg)
     i_shard, n_shard = shard
     units = [(s, i) for s in ("train", "val") for i in range(cfg.scenes(s))]
@@ -224,7 +248,7 @@ def generate(out, cfg: GenerateConfig, *, workers: int = 1, shard: tuple[int, in
 
 
 def estimate_frames(cfg: GenerateConfig) -> int:
-    return sum(cfg.scenes(s) * len(cfg.heights(s)) for s in ("train", "val"))
+    return sum(len(cfg.all_frame_ids(s)) * len(cfg.heights(s)) for s in ("train", "val"))
 
 
 __all__ = ["GenerateConfig", "generate", "parse_heights", "parse_shard", "estimate_frames"]

@@ -61,6 +61,9 @@ class Scene:
     sky_top: tuple = (120, 160, 215)
     sky_bottom: tuple = (200, 215, 230)
     pitch_rad: float = 0.0
+    # camera poses along the ego lane, one per frame: world (X, Y) and yaw (rad, counter-clockwise
+    # from +Y about the up axis); the first is the origin
+    ego_poses: tuple = ((0.0, 0.0, 0.0),)
 
 
 def footprints_overlap(a: np.ndarray, b: np.ndarray) -> bool:

@@ -34,18 +34,36 @@ def occlusion_level(visible_fraction: float) -> int | None:
     return None
 
 
-def world_to_level(points_world, cam_height_m: float):
-    """Scene world (X right, Y forward, Z up) to the level camera frame (x right, y down, z forward)."""
-    p = np.asarray(points_world, dtype=np.float64)
-    return np.stack([p[..., 0], cam_height_m - p[..., 2], p[..., 1]], axis=-1)
+ORIGIN_POSE = (0.0, 0.0, 0.0)
 
 
-def view_matrix(camera: Camera) -> list[float]:
-    """OpenGL view matrix (column-major, 16 floats) of a camera at (0, 0, H) in the scene world."""
+def _world_to_level_matrix(cam_height_m: float, pose=ORIGIN_POSE) -> np.ndarray:
+    """4x4 map from the scene world (X right, Y forward, Z up) to the level camera frame (x right,
+    y down, z forward) of a camera at world ``(X, Y, cam_height_m)`` with yaw ``pose[2]`` (rad,
+    counter-clockwise from +Y)."""
+    x0, y0, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    local = np.eye(4)  # world -> ego (x right, y forward, z up)
+    local[:2, :2] = [[c, s], [-s, c]]
+    local[:2, 3] = -(local[:2, :2] @ [x0, y0])
     M = np.zeros((4, 4))
-    M[:3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # world -> level frame
-    M[:3, 3] = [0.0, camera.cam_height_m, 0.0]
+    M[:3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # ego -> level frame
+    M[:3, 3] = [0.0, cam_height_m, 0.0]
     M[3, 3] = 1.0
+    return M @ local
+
+
+def world_to_level(points_world, cam_height_m: float, pose=ORIGIN_POSE):
+    """Scene world points ``(..., 3)`` in the level camera frame of a camera at ``pose``."""
+    p = np.asarray(points_world, dtype=np.float64)
+    M = _world_to_level_matrix(cam_height_m, pose)
+    return p @ M[:3, :3].T + M[:3, 3]
+
+
+def view_matrix(camera: Camera, pose=ORIGIN_POSE) -> list[float]:
+    """OpenGL view matrix (column-major, 16 floats) of a camera at ``pose`` (world X, Y, yaw) and
+    height H in the scene world."""
+    M = _world_to_level_matrix(camera.cam_height_m, pose)
     C = np.eye(4)
     C[:3, :3] = camera.R
     gl = np.diag([1.0, -1.0, -1.0, 1.0])  # camera frame (y down, z forward) -> OpenGL eye frame
@@ -148,6 +166,7 @@ class Renderer:
         self.main = pb.connect(pb.DIRECT)
         self.solo = pb.connect(pb.DIRECT)
         self.scene: Scene | None = None
+        self.pose = ORIGIN_POSE
 
     def close(self):
         for c in (self.main, self.solo):
@@ -176,7 +195,7 @@ class Renderer:
     def _get(self, client, width, height, camera, x0=0, y0=0, shadow=False):
         scene = self.scene
         _, _, rgba, _, seg = pb.getCameraImage(
-            width, height, viewMatrix=view_matrix(camera),
+            width, height, viewMatrix=view_matrix(camera, self.pose),
             projectionMatrix=projection_matrix(camera.K, width, height, x0, y0),
             renderer=pb.ER_TINY_RENDERER, shadow=int(shadow), lightDirection=list(scene.light_dir),
             lightColor=list(scene.light_color), lightAmbientCoeff=scene.ambient,
@@ -197,11 +216,13 @@ class Renderer:
             pb.resetBasePositionAndOrientation(body, pos, quat, physicsClientId=self.solo)
         return int((seg == body).sum())
 
-    def render(self, camera: Camera) -> Frame:
-        """Image, segmentation and KITTI labels of the loaded scene seen by ``camera``."""
+    def render(self, camera: Camera, pose=ORIGIN_POSE) -> Frame:
+        """Image, segmentation and KITTI labels of the loaded scene seen by ``camera`` placed at
+        ``pose`` (world X, Y and yaw; one of the scene's ``ego_poses``)."""
         scene = self.scene
         if scene is None:
             raise RuntimeError("Renderer.render called before load")
+        self.pose = tuple(float(v) for v in pose)
         rgb, seg = self._get(self.main, self.width, self.height, camera, shadow=self.shadows)
         sky = seg < 0
         if sky.any():
@@ -220,8 +241,8 @@ class Renderer:
     def _label(self, i, obj, camera: Camera, visible_px: int) -> Object3D | None:
         h, w, l = obj.dims_hwl
         dims = np.array([h, w, l])
-        loc_level = world_to_level(np.array([obj.xy[0], obj.xy[1], 0.0]), camera.cam_height_m)
-        ry = float(wrap_angle(-obj.yaw))
+        loc_level = world_to_level(np.array([obj.xy[0], obj.xy[1], 0.0]), camera.cam_height_m, self.pose)
+        ry = float(wrap_angle(-(obj.yaw - self.pose[2])))
         corners_cam = box3d_corners(loc_level[None], dims[None], np.array([ry])) @ camera.R.T
         loc_cam = camera.R @ loc_level
         if loc_cam[2] < MIN_DEPTH_M:

@@ -85,8 +85,15 @@ def _vary(rng, rgb, a=0.06):
 class SceneBuilder:
     """Draws one scene from a style and a random generator."""
 
-    def __init__(self, style: Style, rng: np.random.Generator, *, max_range_m: float = 75.0):
-        self.style, self.rng, self.range = style, rng, max_range_m
+    def __init__(self, style: Style, rng: np.random.Generator, *, max_range_m: float = 75.0,
+                 frames: int = 1, frame_step_m: float = 3.0):
+        if frames < 1:
+            raise ValueError(f"frames must be >= 1, got {frames}")
+        self.style, self.rng = style, rng
+        self.frames, self.step = frames, frame_step_m
+        self.travel = (frames - 1) * frame_step_m
+        # the last frame sees as far ahead as the first
+        self.range = max_range_m + self.travel
         self.objects: list[SceneObject] = []
         self.occupied: list[np.ndarray] = [EGO_CLEARANCE]
         self.scenery: list[list[Part]] = []
@@ -115,6 +122,7 @@ class SceneBuilder:
         x0 = -(ego_lane + 0.5) * lane_w  # centreline is left of the camera (right-hand traffic)
         k = rng.uniform(-1 / 70, 1 / 70) if rng.random() < st.curve_prob else 0.0
         road = _Road(x0, k)
+        ego_poses = self._ego_path(road, -x0)
         s_max = self.range + 15
         self._ground()
         self._road_surface(road, half_road, sidewalk, n_lanes, lane_w, s_max)
@@ -127,11 +135,25 @@ class SceneBuilder:
         sun_az, sun_el = rng.uniform(0, 2 * math.pi), rng.uniform(0.35, 1.25)
         light = (math.cos(sun_az) * math.cos(sun_el), math.sin(sun_az) * math.cos(sun_el), math.sin(sun_el))
         warm = rng.uniform(0.85, 1.0)
-        return Scene(objects=self.objects, scenery=self.scenery, light_dir=light,
+        return Scene(objects=self.objects, scenery=self.scenery, light_dir=light, ego_poses=ego_poses,
                      light_color=(1.0, warm, warm * rng.uniform(0.85, 1.0)),
                      ambient=float(rng.uniform(0.45, 0.7)), diffuse=float(rng.uniform(0.3, 0.55)),
                      sky_top=tuple(int(c) for c in rng.integers([90, 130, 190], [140, 175, 235])),
                      sky_bottom=tuple(int(c) for c in rng.integers([185, 200, 215], [225, 230, 245])))
+
+    def _ego_path(self, road, offset: float) -> tuple:
+        """Camera poses every ``frame_step_m`` along the ego lane (``offset`` right of the centreline),
+        each with the clearance box that keeps road users off the camera."""
+        poses = []
+        for f in range(self.frames):
+            x, y, heading = road.point(f * self.step, offset)
+            yaw = heading - math.pi / 2
+            poses.append((0.0, 0.0, 0.0) if f == 0 else (float(x), float(y), float(yaw)))
+            if f:
+                c, s = math.cos(yaw), math.sin(yaw)
+                rot = np.array([[c, -s], [s, c]])  # local (x right, y forward) -> world
+                self.occupied.append(EGO_CLEARANCE @ rot.T + [x, y])
+        return tuple(poses)
 
     # -- static world -----------------------------------------------------------------------------
     def _ground(self):
@@ -295,10 +317,13 @@ class SceneBuilder:
             self._place(make_cyclist(rng, st.clothes_palette), x, y, yaw + rng.uniform(-0.1, 0.1), margin=0.2)
 
 
-def build_scene(style: str, seed_seq: np.random.SeedSequence, *, pitch_jitter_deg: float = 0.0) -> Scene:
-    """The scene of one seed. ``pitch_jitter_deg`` draws a camera pitch in +-that many degrees."""
+def build_scene(style: str, seed_seq: np.random.SeedSequence, *, pitch_jitter_deg: float = 0.0,
+                frames: int = 1, frame_step_m: float = 3.0) -> Scene:
+    """The scene of one seed. ``pitch_jitter_deg`` draws a camera pitch in +-that many degrees;
+    ``frames`` camera poses ``frame_step_m`` apart along the ego lane (one: the origin only, the
+    scene then identical to what earlier versions built from the seed)."""
     rng = np.random.default_rng(seed_seq)
-    scene = SceneBuilder(STYLES[style], rng).build()
+    scene = SceneBuilder(STYLES[style], rng, frames=frames, frame_step_m=frame_step_m).build()
     if pitch_jitter_deg > 0:
         scene.pitch_rad = math.radians(float(rng.uniform(-pitch_jitter_deg, pitch_jitter_deg)))
     return scene

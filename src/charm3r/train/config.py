@@ -68,29 +68,49 @@ class OptimConfig:
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights. ``htl``: GUP's hierarchical task learning over a ``htl_window``-epoch window;
-    ``branch_weight``: weight of the extra per-branch depth losses (``charm3r_aux``; 0 = off)."""
+    """Loss weights. ``htl``: GUP's hierarchical task learning over a ``htl_window``-epoch window
+    (``htl_rule``: ``gup``, its exact rule, or ``inverted``, the rule of this toolkit's earlier
+    versions, for the ablation; ``charm3r.train.objective.HierarchicalTaskWeights``);
+    ``branch_weight``: weight of the extra per-branch depth losses (``charm3r_aux``; 0 = off);
+    ``bottom_weight``: weight of an L1 loss (in units of the 2D box height) on the ground branch's
+    bottom-centre row ``v_b`` against the projected GT bottom centre (ours, not the paper's; 0 = off)."""
 
     htl: bool = True
     htl_window: int = 5
+    htl_rule: str = "gup"
     branch_weight: float = 0.0
+    bottom_weight: float = 0.0
 
     def __post_init__(self):
         if self.htl_window < 3:
             raise ValueError("htl_window must be >= 3")
+        if self.htl_rule not in ("gup", "inverted"):
+            raise ValueError(f"htl_rule must be gup or inverted, got {self.htl_rule!r}")
+        if self.branch_weight < 0 or self.bottom_weight < 0:
+            raise ValueError("branch_weight and bottom_weight must be >= 0")
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """``seed``; ``workers``: data-loader processes; ``amp``: mixed precision of the backbone and neck (float16
+    """``seed``; ``rois``: the training ROIs, ``predicted`` (GUP: the 2D boxes the heads predict at the GT
+    heatmap centres, so the depth loss reaches size2d and the 3D heads learn on the boxes they meet
+    at test) or ``gt`` (the GT 2D boxes, this toolkit's earlier recipe); ``workers``: data-loader processes; ``amp``: mixed precision of the backbone and neck (float16
     on CUDA, bfloat16 on CPUs with bfloat16 kernels, else off; see ``loop.autocast_dtype``);
-    ``checkpoint_every_steps``: also checkpoint inside an epoch (0 = at epoch ends only)."""
+    ``checkpoint_every_steps``: also checkpoint inside an epoch (0 = at epoch ends only);
+    ``snapshot_every_steps``: keep the model every that many steps as ``snapshots/stepNNNNNNN.pt``
+    (a learning curve's points; 0 = none)."""
 
     seed: int = 0
+    rois: str = "predicted"
     workers: int = 2
     amp: bool = True
     log_every_steps: int = 10
     checkpoint_every_steps: int = 0
+    snapshot_every_steps: int = 0
+
+    def __post_init__(self):
+        if self.rois not in ("predicted", "gt"):
+            raise ValueError(f"rois must be predicted or gt, got {self.rois!r}")
 
 
 @dataclass(frozen=True)

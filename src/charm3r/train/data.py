@@ -12,10 +12,13 @@ import torch
 from ..data import MultiHeightDataset, Sample
 from ..errors import DataFormatError
 from ..data.augment import AugmentConfig, random_augment, scale_shift_affine, warp_sample
-from ..data.targets import TargetConfig, build_targets
+from ..data.targets import TargetConfig, build_targets, keep_for_training
 
-IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], np.float32)
-IMAGENET_STD = np.array([0.229, 0.224, 0.225], np.float32)
+from ..model.pretrained import IMAGENET_MEAN as _MEAN, IMAGENET_STD as _STD
+
+# the backbones' input statistics (those the packaged ImageNet weights expect)
+IMAGENET_MEAN = np.array(_MEAN, np.float32)
+IMAGENET_STD = np.array(_STD, np.float32)
 
 
 def to_input_tensor(image: np.ndarray) -> torch.Tensor:
@@ -32,6 +35,38 @@ def resize_to_input(image: np.ndarray, K: np.ndarray, objects, input_wh):
         return image, K, objects, A
     image, K, objects = warp_sample(image, K, objects, A, input_wh)
     return image, K, objects, A
+
+
+def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_lever_px: float = 0.5):
+    """Per class (``TARGET_CLASSES`` order), the median over the training labels of the alpha that
+    puts CHARM3R's bottom centre ``v_b`` (eq. 4, GT boxes and projected GT 3D centres) on the
+    projected GT bottom centre; and the number of objects behind each. Objects are those the
+    training targets keep; with ``mode="product"`` those whose lever ``|v_c - v_c2d|`` is under
+    ``min_lever_px`` are left out (their alpha is ill-defined). A class without objects gets 0."""
+    from ..data.targets import TARGET_CLASSES
+    from ..geometry import box3d_center, project_points
+    from ..model.ground import fit_alpha
+
+    values = {c: [] for c in TARGET_CLASSES}
+    for ds in datasets:
+        for i in range(len(ds)):
+            s = ds[i]
+            objs = [o for o in s.objects if keep_for_training(o, targets)]
+            if not objs:
+                continue
+            K = s.calib.K
+            loc = np.array([o.location for o in objs], np.float64)
+            dims = np.array([o.dims_hwl for o in objs], np.float64)
+            box = np.array([o.box2d for o in objs], np.float64)
+            v_c = project_points(box3d_center(loc, dims), K)[:, 1]
+            v_b = project_points(loc, K)[:, 1]
+            v_c2d, h2d = (box[:, 1] + box[:, 3]) / 2, box[:, 3] - box[:, 1]
+            ok = np.abs(v_c - v_c2d) >= min_lever_px if mode == "product" else np.ones(len(objs), bool)
+            alpha = fit_alpha(v_b[ok], v_c[ok], v_c2d[ok], h2d[ok], mode=mode)
+            for o, a in zip([o for o, k in zip(objs, ok) if k], alpha):
+                values[o.cls].append(float(a))
+    prior = [float(np.median(values[c])) if values[c] else 0.0 for c in TARGET_CLASSES]
+    return prior, [len(values[c]) for c in TARGET_CLASSES]
 
 
 def training_frames(root, heights, *, split: str = "train", base_height_m: float = 1.511,
@@ -80,12 +115,15 @@ class TrainSet(torch.utils.data.Dataset):
         epoch, index = key
         s = self.sample(index)
         image, K, objects = s.image, s.calib.K, s.objects
+        prefilter = self.targets.filter_on == "original"
+        if prefilter:  # GUP: the label rules act on the original labels
+            objects = [o for o in objects if keep_for_training(o, self.targets)]
         if self.augment is not None:
             rng = np.random.default_rng([self.seed, epoch, index])
             image, K, objects = random_augment(rng, image, K, objects, self.augment, self.input_wh)
         else:
             image, K, objects, _ = resize_to_input(image, K, objects, self.input_wh)
-        t = build_targets(objects, K, image.shape[:2], self.targets)
+        t = build_targets(objects, K, image.shape[:2], self.targets, filtered=prefilter)
         item = {k: torch.from_numpy(v) for k, v in t.items()}
         item["image"] = to_input_tensor(image)
         item["K"] = torch.from_numpy(np.asarray(K, np.float32))

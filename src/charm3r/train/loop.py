@@ -13,6 +13,7 @@ import csv
 import io
 import math
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,10 +21,11 @@ from pathlib import Path
 import torch
 
 from .._io import atomic_write_bytes, atomic_write_text
+from ..data.targets import TARGET_CLASSES
 from ..errors import ConfigError
 from ..model import Detector
 from .config import Config, config_from_dict
-from .data import EpochSampler, RunSampler, TrainSet, training_frames
+from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, training_frames
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_terms
 
 CHECKPOINT_VERSION = 1
@@ -112,8 +114,9 @@ def load_checkpoint(path) -> dict:
     if not path.is_file():
         raise ConfigError(f"checkpoint not found: {path}")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # a truncated or foreign file
+        # tensors and plain containers only: a crafted pickle cannot run code here
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # a truncated or foreign file, or one holding other objects
         raise ConfigError(f"{path}: not a charm3r checkpoint ({type(exc).__name__}: {exc})") from None
     if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
         raise ConfigError(f"{path}: not a charm3r checkpoint")
@@ -132,7 +135,7 @@ def model_from_checkpoint(path, device="cpu", *, loaded: dict | None = None) -> 
     caller has already read it."""
     ckpt = load_checkpoint(path) if loaded is None else loaded
     cfg = config_from_dict(ckpt["config"], source=str(path))
-    model = Detector(config=cfg.model)
+    model = Detector(config=cfg.model, load_backbone_weights=False)
     model.load_state_dict(ckpt["model"])
     return model.to(device).eval(), cfg
 
@@ -177,7 +180,8 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     optimizer = build_optimizer(model, cfg)
     amp_dtype = autocast_dtype(dev) if cfg.train.amp else None
     scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
-    weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window)
+    weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window,
+                                       rule=cfg.loss.htl_rule)
                if cfg.loss.htl else ConstantWeights())
 
     frames = training_frames(cfg.data.root, cfg.data.train_heights, split=cfg.data.split,
@@ -186,6 +190,14 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
                        seed=cfg.train.seed)
     steps_per_epoch = EpochSampler.steps_per_epoch(len(dataset), cfg.optim.batch_size)
+    if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
+        prior, counts_ = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
+        with torch.no_grad():
+            model.alpha_prior.copy_(torch.tensor(prior))
+        if progress and dist.main:
+            print("alpha starts at the training labels' medians: "
+                  + ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts_)),
+                  file=sys.stderr)
 
     epoch, step_in_epoch, sums, counts = 0, 0, {k: 0.0 for k in TERMS}, 0
     if ckpt is not None:
@@ -229,14 +241,18 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         lr = learning_rate(cfg, step, steps_per_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        boxes, cls, mask = gather_rois(batch)
+        boxes, cls, mask, cells = gather_rois(batch)
         if boxes.shape[0] == 0:  # keep every parameter in the graph; the ROI losses are zeroed
             H, W = batch["image"].shape[-2:]
             boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=dev)
             cls = torch.zeros(1, dtype=torch.long, device=dev)
+            cells = None
+        elif cfg.train.rois == "gt":
+            cells = None
         with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"])
-        terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight)
+            out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+        terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight,
+                           bottom_weight=cfg.loss.bottom_weight)
         loss = sum(weights.weights[k] * terms[k] for k in TERMS)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
@@ -261,6 +277,9 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
                    **{f"w_{k}": f"{weights.weights[k]:.4f}" for k in TERMS}, "images_per_s": f"{rate:.2f}"}
             log_rows.append(row)
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
+        if dist.main and cfg.train.snapshot_every_steps and step % cfg.train.snapshot_every_steps == 0:
+            _save(out / "snapshots" / f"step{step:07d}.pt", {"version": CHECKPOINT_VERSION, "config": cfg_dict,
+                                                            "model": model.state_dict(), "epoch": epoch, "step": step})
         if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
                 and step_in_epoch < steps_per_epoch:
             checkpoint(epoch, step_in_epoch)

@@ -1,0 +1,154 @@
+"""Choosing a recipe by measurement: a training run's learning curve, and a table of trained models
+at one height (``docs/results/recipe``).
+
+``learning_curve`` tests every snapshot a run kept (``train.snapshot_every_steps``) and its final
+model on the validation split, one row per snapshot; ``compare_models`` tests named checkpoints and
+writes the recipe table (``dh0.csv``: what each fix bought). Both keep each test's ``metrics.json``
+in a cache folder and reuse it, so a run interrupted half-way, or one more snapshot, costs only
+the tests not yet done.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+from pathlib import Path
+
+from .._io import atomic_write_text
+from ..errors import ConfigError
+from .report import _plt, _save
+from .testing import evaluate_checkpoint
+
+CURVE_COLUMNS = ("step", "images", "ap2d_70", "ap3d_50", "ap3d_70", "mde_mean", "mde_n")
+TABLE_COLUMNS = ("model", "ap2d_70", "ap3d_50", "ap3d_70", "mde_mean", "mde_n", "mde_reg", "mde_ground")
+
+
+def _tested(checkpoint: Path, data_root, dh_inches: int, cache: Path, *, device: str, progress: bool) -> dict:
+    """The metrics of ``checkpoint`` at ``dh_inches`` (from ``cache/metrics.json`` when newer than it)."""
+    path = cache / "metrics.json"
+    if path.is_file() and path.stat().st_mtime >= checkpoint.stat().st_mtime:
+        return json.loads(path.read_text())
+    return evaluate_checkpoint(checkpoint, data_root, dh_inches, cache, device=device, progress=progress)
+
+
+def _fmt(v, digits=2) -> str:
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return ""
+    return f"{v:.{digits}f}"
+
+
+def row_of(doc: dict) -> dict:
+    """The headline numbers of one test: Car Moderate AP (percent) and MDE (m) with its count."""
+    h = doc["car_moderate"]
+    row = {"ap2d_70": _fmt(h["ap2d_70"]), "ap3d_50": _fmt(h["ap3d_50"]), "ap3d_70": _fmt(h["ap3d_70"]),
+           "mde_mean": _fmt(doc["mde"]["all"]["mean"], 3), "mde_n": str(doc["mde"]["all"]["count"]),
+           "mde_reg": "", "mde_ground": ""}
+    if "mde_reg" in doc:
+        row["mde_reg"] = _fmt(doc["mde_reg"]["all"]["mean"], 3)
+        row["mde_ground"] = _fmt(doc["mde_ground"]["all"]["mean"], 3)
+    return row
+
+
+def _write_csv(path: Path, columns, rows) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore", lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+def learning_curve(run_dir, data_root, out_csv, *, dh_inches: int = 0, device: str = "auto",
+                   progress: bool = True, plot: str | Path | None = None) -> list[dict]:
+    """Test each snapshot of ``run_dir`` (and ``model.pt``) at ``dh_inches``; write ``out_csv``
+    (``CURVE_COLUMNS``) and, with ``plot``, a PNG of AP and MDE against training images."""
+    from ..train.loop import load_checkpoint
+
+    run = Path(run_dir)
+    snaps = sorted((run / "snapshots").glob("step*.pt"))
+    final = run / "model.pt"
+    if not snaps and not final.is_file():
+        raise ConfigError(f"{run}: no snapshots/step*.pt and no model.pt (train with train.snapshot_every_steps)")
+    rows = []
+    batch = None
+    for ckpt in snaps + ([final] if final.is_file() else []):
+        meta = load_checkpoint(ckpt)
+        cfg = meta["config"]
+        batch = cfg["optim"]["batch_size"]
+        m = re.fullmatch(r"step(\d+)\.pt", ckpt.name)
+        step = int(m.group(1)) if m else _steps_of_run(cfg)  # the final model: every step of the run
+        if rows and rows[-1]["step"] == str(step):
+            continue  # the last snapshot is the final model
+        doc = _tested(ckpt, data_root, dh_inches, run / "curve" / ckpt.stem, device=device, progress=progress)
+        rows.append({"step": str(step), "images": str(step * batch), **row_of(doc)})
+    out = Path(out_csv)
+    _write_csv(out, CURVE_COLUMNS, rows)
+    if plot is not None:
+        plot_curve(rows, plot, title=f"{run.name} at dH = {dh_inches:+d} in ({Path(data_root).name} val)")
+    return rows
+
+
+def _steps_of_run(cfg: dict) -> int:
+    """All optimiser steps of a finished run: epochs x steps per epoch of its training set."""
+    from ..train import config_from_dict
+    from ..train.data import EpochSampler, training_frames
+
+    c = config_from_dict(cfg)
+    frames = training_frames(c.data.root, c.data.train_heights, split=c.data.split, base_height_m=c.data.base_height_m,
+                             max_frames=c.data.max_frames, image_set=c.data.image_set)
+    n = sum(len(f) for f in frames)
+    return c.optim.epochs * EpochSampler.steps_per_epoch(n, c.optim.batch_size)
+
+
+def plot_curve(rows: list[dict], path, *, title: str = "") -> None:
+    """AP2D@0.7, AP3D@0.5, AP3D@0.7 (left axis) and MDE (right axis) against training images."""
+    plt = _plt()
+    x = [int(r["images"]) / 1000 for r in rows]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for key, label, style in (("ap2d_70", "AP2D@0.7", "-o"), ("ap3d_50", "AP3D@0.5", "-s"), ("ap3d_70", "AP3D@0.7", "-^")):
+        ax.plot(x, [float(r[key]) for r in rows], style, label=label)
+    ax.set_xlabel("training images (thousands)")
+    ax.set_ylabel("Car AP40 Moderate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax2 = ax.twinx()
+    ax2.plot(x, [float(r["mde_mean"]) if r["mde_mean"] else float("nan") for r in rows], "k--", label="MDE (m)")
+    ax2.axhline(0.0, color="k", lw=0.5)
+    ax2.set_ylabel("mean depth error (m)")
+    lines = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]
+    labels = ax.get_legend_handles_labels()[1] + ax2.get_legend_handles_labels()[1]
+    ax.legend(lines, labels, loc="center right", fontsize=8)
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    _save(fig, Path(path))
+
+
+def parse_named(items: list[str]) -> list[tuple[str, Path]]:
+    """``NAME=CHECKPOINT`` pairs, names unique."""
+    out, seen = [], set()
+    for item in items:
+        name, sep, path = item.partition("=")
+        if not sep or not name or not path:
+            raise ConfigError(f"expected NAME=CHECKPOINT, got {item!r}")
+        if name in seen:
+            raise ConfigError(f"model name {name!r} given twice")
+        if not Path(path).is_file():
+            raise ConfigError(f"{name}: checkpoint not found: {path}")
+        seen.add(name)
+        out.append((name, Path(path)))
+    return out
+
+
+def compare_models(named: list[tuple[str, Path]], data_root, out_csv, work_dir, *, dh_inches: int = 0,
+                   device: str = "auto", progress: bool = True) -> list[dict]:
+    """Test each named checkpoint at ``dh_inches``; write ``out_csv`` (``TABLE_COLUMNS``), rows in
+    the given order; each test's predictions and metrics are kept under ``work_dir/NAME``."""
+    out = Path(out_csv)
+    rows = []
+    for name, ckpt in named:
+        doc = _tested(ckpt, data_root, dh_inches, Path(work_dir) / name, device=device, progress=progress)
+        rows.append({"model": name, **row_of(doc)})
+    _write_csv(out, TABLE_COLUMNS, rows)
+    return rows

@@ -1,0 +1,107 @@
+"""GUP's training ROIs and CHARM3R's alpha started from the training labels."""
+
+import numpy as np
+import pytest
+import torch
+
+from charm3r.data import Calibration, Object3D, Sample
+from charm3r.data.targets import TargetConfig, build_targets
+from charm3r.geometry import Camera, box3d_center, project_points
+from charm3r.model import Detector, DetectorConfig
+from charm3r.model.ground import bottom_centre_v
+from charm3r.train.data import alpha_prior_from_labels
+from charm3r.train.objective import gather_rois, loss_terms
+
+K = np.array([[353.9, 0, 224], [0, 353.9, 80], [0, 0, 1.0]])
+
+
+def _batch():
+    objs = [Object3D("Car", 0.0, 0, -1.6, [100.0, 80.0, 180.0, 130.0], [1.5, 1.8, 4.2], [-3.0, 1.511, 12.0], -1.8),
+            Object3D("Car", 0.0, 0, 0.2, [260.0, 84.0, 300.0, 110.0], [1.5, 1.8, 4.2], [4.0, 1.511, 25.0], 0.35)]
+    items = [build_targets(objs[:1], K, (192, 448)), build_targets(objs, K, (192, 448))]
+    b = {k: torch.from_numpy(np.stack([t[k] for t in items])) for k in items[0]}
+    b["K"] = torch.tensor(K, dtype=torch.float32).expand(2, 3, 3)
+    b["cam_height"] = torch.tensor([1.511, 1.511])
+    b["image"] = torch.randn(2, 3, 192, 448)
+    return b
+
+
+@pytest.mark.parametrize("rois, reaches", [("predicted", True), ("gt", False)])
+def test_depth_loss_reaches_size2d_only_through_predicted_rois(rois, reaches):
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="regress", neck_channels=16))
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells if rois == "predicted" else None)
+    r = out["rois"]
+    if rois == "predicted":
+        # the ROIs are the boxes the dense heads predict at the GT centre cells, not the GT boxes
+        assert not torch.allclose(r["box2d"], boxes[:, 1:])
+    else:
+        torch.testing.assert_close(r["box2d"], boxes[:, 1:])
+    loss_terms(out, b)["depth"].backward()
+    g = m.dense.size2d[-1].weight.grad
+    assert (g is not None and g.abs().sum() > 0) == reaches
+
+
+def test_offset3d_target_follows_the_roi():
+    """With any ROI, u_c and v_c at zero loss are the projected GT 3D centre."""
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="regress", neck_channels=16))
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    roi = out["rois"]["box2d"].detach()
+    size = (roi[:, 2:] - roi[:, :2]).clamp(min=1.0)
+    gt_box = b["box2d"][mask]
+    c3d = (gt_box[:, :2] + gt_box[:, 2:]) / 2 + b["offset3d"][mask] * (gt_box[:, 2:] - gt_box[:, :2])
+    perfect = (c3d - (roi[:, :2] + roi[:, 2:]) / 2) / size
+    out["rois"]["offset3d"] = perfect
+    assert float(loss_terms(out, b)["offset3d"]) == pytest.approx(0.0, abs=1e-6)
+
+
+class _Frames:
+    def __init__(self, frames):
+        self.frames = frames
+
+    def __len__(self):
+        return len(self.frames)
+
+    def __getitem__(self, i):
+        return self.frames[i]
+
+
+def _car_with_alpha(alpha, x, z, h2d=40.0, cls="Car"):
+    """A labelled object whose 2D box makes eq. 4's alpha exactly ``alpha``."""
+    loc, dims = np.array([x, 1.511, z]), np.array([1.5, 1.8, 4.2])
+    v_c = project_points(box3d_center(loc, dims), K)[1]
+    v_b = project_points(loc, K)[1]
+    v_c2d = v_c - (v_b - v_c - h2d / 2) / alpha
+    return Object3D(cls, 0.0, 0, 0.0, [200.0, v_c2d - h2d / 2, 260.0, v_c2d + h2d / 2], dims, loc, 0.0)
+
+
+def test_alpha_prior_is_the_labels_median():
+    cars = [_car_with_alpha(a, x, z) for a, x, z in ((1.0, -2, 10), (1.5, 3, 15), (2.5, 1, 20))]
+    small = _car_with_alpha(100.0, 0, 30, h2d=20.0)  # under 25 px: not a training target
+    ped = _car_with_alpha(0.7, 2, 8, cls="Pedestrian")
+    frames = [Sample(f"{i:06d}", None, Calibration(P2=np.c_[K, np.zeros(3)]), Camera.level(K, 1.511), objs)
+              for i, objs in enumerate([cars[:2], [cars[2], small, ped]])]
+    prior, n = alpha_prior_from_labels([_Frames(frames)], mode="product", targets=TargetConfig())
+    assert prior == pytest.approx([1.5, 0.7, 0.0]) and n == [3, 1, 0]
+    # and the detector starts with v_b on the GT bottom centre of the median car
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16))
+    with torch.no_grad():
+        m.alpha_prior.copy_(torch.tensor(prior))
+    o = cars[1]
+    v_c = project_points(box3d_center(o.location, o.dims_hwl), K)[1]
+    v_b = bottom_centre_v(torch.tensor(v_c), torch.tensor((o.box2d[1] + o.box2d[3]) / 2), torch.tensor(40.0),
+                          m.alpha_prior[0].double())
+    assert float(v_b) == pytest.approx(project_points(o.location, K)[1], abs=1e-3)
+
+
+def test_old_checkpoints_without_alpha_prior_load_with_zero():
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16))
+    state = {k: v for k, v in m.state_dict().items() if k != "alpha_prior"}
+    m.alpha_prior.fill_(3.0)
+    m.load_state_dict(state)
+    assert torch.equal(m.alpha_prior, torch.zeros(3))
