@@ -11,7 +11,7 @@ DATA=data/recipe
 RUNS=runs/recipe
 CFG=configs/cpu-gup.yaml
 
-$BIN/charm3r generate --out $DATA --train-scenes 500 --val-scenes 100 --frames-per-scene 10 \
+$BIN/charm3r generate --out $DATA --train-scenes 500 --val-scenes 200 --frames-per-scene 10 \
     --val-frames-per-scene 1 --train-heights 0 --val-heights all --workers 2 --seed 0 --quiet
 
 # name: overrides of configs/cpu-gup.yaml (each row adds or removes one thing)

@@ -255,3 +255,16 @@ def test_one_frame_per_scene_is_the_old_dataset():
         rot = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
         box = EGO_CLEARANCE @ rot.T + [x, y]
         assert not any(footprints_overlap(box, o.footprint(0.0)) for o in several.objects)
+
+
+def test_more_scenes_extend_a_folder_to_what_one_run_gives(tmp_path):
+    from charm3r.errors import ConfigError
+
+    small = GenerateConfig(train_scenes=1, val_scenes=1, val_heights=(0,), seed=2)
+    big = GenerateConfig(train_scenes=2, val_scenes=2, val_heights=(0,), seed=2)
+    generate(tmp_path / "grown", small, progress=False)
+    generate(tmp_path / "grown", big, progress=False)
+    generate(tmp_path / "once", big, progress=False)
+    assert tree_digest(tmp_path / "grown") == tree_digest(tmp_path / "once")
+    with pytest.raises(ConfigError, match="val_scenes: 2 != 1"):  # fewer is refused
+        generate(tmp_path / "grown", small, progress=False)

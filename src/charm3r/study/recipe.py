@@ -27,11 +27,21 @@ TABLE_COLUMNS = ("model", "ap2d_70", "ap3d_50", "ap3d_70", "mde_mean", "mde_n", 
 
 
 def _tested(checkpoint: Path, data_root, dh_inches: int, cache: Path, *, device: str, progress: bool) -> dict:
-    """The metrics of ``checkpoint`` at ``dh_inches`` (from ``cache/metrics.json`` when newer than it)."""
-    path = cache / "metrics.json"
-    if path.is_file() and path.stat().st_mtime >= checkpoint.stat().st_mtime:
-        return json.loads(path.read_text())
-    return evaluate_checkpoint(checkpoint, data_root, dh_inches, cache, device=device, progress=progress)
+    """The metrics of ``checkpoint`` at ``dh_inches``, reused from ``cache`` when that test was of the
+    same checkpoint file on the same validation frames."""
+    import hashlib
+
+    listing = Path(data_root) / "ImageSets" / "val.txt"
+    st = Path(checkpoint).stat()
+    key = json.dumps({"checkpoint": str(Path(checkpoint).resolve()), "size": st.st_size, "mtime_ns": st.st_mtime_ns,
+                      "data": str(Path(data_root).resolve()), "dh_inches": dh_inches,
+                      "val": hashlib.sha256(listing.read_bytes()).hexdigest() if listing.is_file() else None})
+    metrics, key_file = cache / "metrics.json", cache / "key.json"
+    if metrics.is_file() and key_file.is_file() and key_file.read_text() == key:
+        return json.loads(metrics.read_text())
+    doc = evaluate_checkpoint(checkpoint, data_root, dh_inches, cache, device=device, progress=progress)
+    atomic_write_text(key_file, key)
+    return doc
 
 
 def _fmt(v, digits=2) -> str:
@@ -71,12 +81,15 @@ def learning_curve(run_dir, data_root, out_csv, *, dh_inches: int = 0, device: s
     final = run / "model.pt"
     if not snaps and not final.is_file():
         raise ConfigError(f"{run}: no snapshots/step*.pt and no model.pt (train with train.snapshot_every_steps)")
-    rows = []
+    rows, drops = [], []
     batch = None
     for ckpt in snaps + ([final] if final.is_file() else []):
         meta = load_checkpoint(ckpt)
         cfg = meta["config"]
         batch = cfg["optim"]["batch_size"]
+        if not drops:  # where the learning rate steps down, in training images
+            per_epoch = _steps_of_run(cfg) // cfg["optim"]["epochs"]
+            drops = [e * per_epoch * batch for e in cfg["optim"]["lr_steps"]]
         m = re.fullmatch(r"step(\d+)\.pt", ckpt.name)
         step = int(m.group(1)) if m else _steps_of_run(cfg)  # the final model: every step of the run
         if rows and rows[-1]["step"] == str(step):
@@ -86,7 +99,8 @@ def learning_curve(run_dir, data_root, out_csv, *, dh_inches: int = 0, device: s
     out = Path(out_csv)
     _write_csv(out, CURVE_COLUMNS, rows)
     if plot is not None:
-        plot_curve(rows, plot, title=f"{run.name} at dH = {dh_inches:+d} in ({Path(data_root).name} val)")
+        plot_curve(rows, plot, title=f"{run.name} at dH = {dh_inches:+d} in ({Path(data_root).name} val)",
+                   lr_drops=drops)
     return rows
 
 
@@ -102,8 +116,12 @@ def _steps_of_run(cfg: dict) -> int:
     return c.optim.epochs * EpochSampler.steps_per_epoch(n, c.optim.batch_size)
 
 
-def plot_curve(rows: list[dict], path, *, title: str = "") -> None:
-    """AP2D@0.7, AP3D@0.5, AP3D@0.7 (left axis) and MDE (right axis) against training images."""
+MIN_MDE_N = 20  # an MDE over fewer matched predictions is not drawn
+
+
+def plot_curve(rows: list[dict], path, *, title: str = "", lr_drops=()) -> None:
+    """AP2D@0.7, AP3D@0.5, AP3D@0.7 (left axis) and MDE (right axis, where at least ``MIN_MDE_N``
+    predictions are behind it) against training images; dotted lines where the learning rate drops."""
     plt = _plt()
     x = [int(r["images"]) / 1000 for r in rows]
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -114,7 +132,10 @@ def plot_curve(rows: list[dict], path, *, title: str = "") -> None:
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     ax2 = ax.twinx()
-    ax2.plot(x, [float(r["mde_mean"]) if r["mde_mean"] else float("nan") for r in rows], "k--", label="MDE (m)")
+    for i, d in enumerate(lr_drops):
+        ax.axvline(d / 1000, color="grey", ls=":", label="lr x0.1" if i == 0 else None)
+    ax2.plot(x, [float(r["mde_mean"]) if r["mde_mean"] and int(r["mde_n"]) >= MIN_MDE_N else float("nan")
+                 for r in rows], "k--o", ms=3, label=f"MDE (m, n >= {MIN_MDE_N})")
     ax2.axhline(0.0, color="k", lw=0.5)
     ax2.set_ylabel("mean depth error (m)")
     lines = ax.get_legend_handles_labels()[0] + ax2.get_legend_handles_labels()[0]

@@ -29,6 +29,7 @@ from .presets import PRESETS, RenderPreset
 
 SPLIT_CODES = {"train": 0, "val": 1}
 SPLIT_STYLES = {"train": "train", "val": "val"}
+GROWABLE = ("train_scenes", "val_scenes")  # settings a later run may raise
 
 
 def parse_heights(text: str) -> list[int]:
@@ -170,6 +171,12 @@ def _check_recipe(root: Path, cfg: GenerateConfig) -> None:
                                             if k in GenerateConfig.__dataclass_fields__}
         new = cfg.to_json()
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        # more scenes of the same settings extend the folder: each scene's content depends on its
+        # seed and index only, so the result is what generating the larger count at once gives
+        grown = [k for k in diff if k in GROWABLE and new[k] > old[k]]
+        if grown and len(grown) == len(diff):
+            atomic_write_json(recipe, new)
+            return
         if diff:
             raise ConfigError(
                 f"{recipe}: the folder was generated with different settings ({', '.join(diff)}: "
