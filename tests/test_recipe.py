@@ -105,3 +105,35 @@ def test_old_checkpoints_without_alpha_prior_load_with_zero():
     m.alpha_prior.fill_(3.0)
     m.load_state_dict(state)
     assert torch.equal(m.alpha_prior, torch.zeros(3))
+
+
+def test_learning_curve_and_compare_on_a_tiny_run(small_dataset, tmp_path):
+    from test_train import REPO, tiny_overrides
+
+    from charm3r.study.recipe import compare_models, learning_curve, parse_named
+    from charm3r.train import load_config, train
+
+    root, _ = small_dataset
+    cfg = load_config(REPO / "configs" / "cpu.yaml",
+                      tiny_overrides(root, **{"train.snapshot_every_steps": 2, "optim.epochs": 2}))
+    final = train(cfg, tmp_path / "run", progress=False)  # 3 frames, batch 2: 2 steps an epoch
+    rows = learning_curve(tmp_path / "run", root, tmp_path / "curve.csv", progress=False, plot=tmp_path / "c.png")
+    # the snapshot at step 4 is the final model, tested once
+    assert [(r["step"], r["images"]) for r in rows] == [("2", "4"), ("4", "8")]
+    assert (tmp_path / "c.png").stat().st_size > 0
+    assert (tmp_path / "curve.csv").read_text().splitlines()[0] == \
+        "step,images,ap2d_70,ap3d_50,ap3d_70,mde_mean,mde_n"
+    named = parse_named([f"a={final}", f"b={tmp_path / 'run' / 'snapshots' / 'step0000002.pt'}"])
+    table = compare_models(named, root, tmp_path / "dh0.csv", tmp_path / "work", progress=False)
+    assert [r["model"] for r in table] == ["a", "b"]
+    assert table[0]["ap3d_70"] == rows[-1]["ap3d_70"]  # the same model on the same frames
+    key = (tmp_path / "work" / "a" / "key.json").read_text()
+    (tmp_path / "work" / "a" / "metrics.json").write_text('{"car_moderate": {"ap2d_70": 1, "ap3d_50": 2, '
+                                                        '"ap3d_70": 3}, "mde": {"all": {"mean": 0.5, "count": 7}}}')
+    again = compare_models(named, root, tmp_path / "dh0.csv", tmp_path / "work", progress=False)
+    assert again[0]["ap3d_70"] == "3.00"  # reused: same checkpoint, same validation frames
+    assert (tmp_path / "work" / "a" / "key.json").read_text() == key
+    from charm3r.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="given twice"):
+        parse_named([f"a={final}", f"a={final}"])
