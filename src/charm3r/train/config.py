@@ -73,7 +73,8 @@ class LossConfig:
     versions, for the ablation; ``charm3r.train.objective.HierarchicalTaskWeights``);
     ``branch_weight``: weight of the extra per-branch depth losses (``charm3r_aux``; 0 = off);
     ``bottom_weight``: weight of an L1 loss (in units of the 2D box height) on the ground branch's
-    bottom-centre row ``v_b`` against the projected GT bottom centre (ours, not the paper's; 0 = off)."""
+    bottom-centre row ``v_b`` against the projected GT bottom centre (ours, not the paper's; 0 = off;
+    ignored by ``regress`` models, which have no ground branch)."""
 
     htl: bool = True
     htl_window: int = 5

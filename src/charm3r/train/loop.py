@@ -252,7 +252,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
             out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
         terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight,
-                           bottom_weight=cfg.loss.bottom_weight)
+                           bottom_weight=cfg.loss.bottom_weight if cfg.model.depth_mode != "regress" else 0.0)
         loss = sum(weights.weights[k] * terms[k] for k in TERMS)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
