@@ -43,7 +43,7 @@ def main() -> int:
     from charm3r.train import load_config, resolve_device
     from charm3r.train.data import EpochSampler, TrainSet, training_frames
     from charm3r.train.loop import autocast_dtype, build_optimizer
-    from charm3r.train.objective import TERMS, gather_rois, loss_terms
+    from charm3r.train.objective import TERMS, gather_rois, loss_options, loss_terms
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default="data/demo")
@@ -95,11 +95,10 @@ def main() -> int:
 
     def train_step(model, opt, b):
         b = {k: v.to(dev) for k, v in b.items()}
-        boxes, cls, _, cells = gather_rois(b)
+        boxes, cls, _, cells = gather_rois(b, cfg.train.rois)
         with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out = model(b["image"], boxes, cls, b["K"], b["cam_height"],
-                        roi_cells=cells if cfg.train.rois == "predicted" else None)
-        terms = loss_terms(out, b, bottom_weight=cfg.loss.bottom_weight)
+            out = model(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+        terms = loss_terms(out, b, **loss_options(cfg.loss, model.config.depth_mode))
         loss = sum(terms[k] for k in TERMS)
         opt.zero_grad()
         loss.backward()

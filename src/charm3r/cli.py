@@ -116,6 +116,12 @@ def _cmd_predict(args) -> int:
     return 0
 
 
+def _print_rows(rows: list[dict]) -> None:
+    """A list of same-keyed rows as ``a | b | c`` lines under a header line."""
+    for line in ([list(rows[0])] if rows else []) + [list(r.values()) for r in rows]:
+        print(" | ".join(line))
+
+
 def _cmd_curve(args) -> int:
     from .study.recipe import learning_curve
 
@@ -123,9 +129,7 @@ def _cmd_curve(args) -> int:
     plot = Path(args.plot) if args.plot else out.with_suffix(".png")
     rows = learning_curve(args.run, args.data, out, dh_inches=args.height, device=args.device,
                           progress=not args.quiet, plot=plot)
-    print(" | ".join(rows[0]) if rows else "")
-    for r in rows:
-        print(" | ".join(r.values()))
+    _print_rows(rows)
     print(f"{len(rows)} points: {out}, {plot}", file=sys.stderr)
     return 0
 
@@ -135,9 +139,7 @@ def _cmd_compare(args) -> int:
 
     rows = compare_models(parse_named(args.models), args.data, args.out, args.work, dh_inches=args.height,
                           device=args.device, progress=not args.quiet)
-    print(" | ".join(rows[0]))
-    for r in rows:
-        print(" | ".join(r.values()))
+    _print_rows(rows)
     print(f"{args.out}", file=sys.stderr)
     return 0
 

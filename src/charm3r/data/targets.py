@@ -89,7 +89,8 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
 
     Per object: ``box2d`` (px), ``cls``, ``index`` (flat stride-``s`` cell of the heatmap centre),
     ``offset2d`` (2D box centre minus that cell, in cells), ``size2d`` (w, h px), ``offset3d``
-    (projected 3D centre minus 2D centre, over the 2D size), ``depth_m``, ``dims_hwl``,
+    (projected 3D centre minus 2D centre, over the 2D size), ``center3d`` (the projected 3D centre,
+    px), ``depth_m``, ``dims_hwl``,
     ``heading_bin``/``heading_res`` (alpha), ``bottom_v`` (row of the projected bottom centre, px).
     """
     H, W = image_hw
@@ -98,7 +99,8 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
     t = {"heatmap": np.zeros((len(TARGET_CLASSES), h, w), np.float32), "mask": np.zeros(n, bool),
          "box2d": np.zeros((n, 4), np.float32), "cls": np.zeros(n, np.int64), "index": np.zeros(n, np.int64),
          "offset2d": np.zeros((n, 2), np.float32), "size2d": np.zeros((n, 2), np.float32),
-         "offset3d": np.zeros((n, 2), np.float32), "depth_m": np.zeros(n, np.float32),
+         "offset3d": np.zeros((n, 2), np.float32), "center3d": np.zeros((n, 2), np.float32),
+         "depth_m": np.zeros(n, np.float32),
          "dims_hwl": np.zeros((n, 3), np.float32), "heading_bin": np.zeros(n, np.int64),
          "heading_res": np.zeros(n, np.float32), "bottom_v": np.zeros(n, np.float32)}
     kept = objects if filtered else [o for o in objects if keep_for_training(o, cfg)]
@@ -125,6 +127,7 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
         t["offset2d"][k] = c2d / cfg.stride - ci
         t["size2d"][k] = (bw, bh)
         t["offset3d"][k] = (c3d - c2d) / np.maximum([bw, bh], 1.0)
+        t["center3d"][k] = c3d
         t["depth_m"][k] = o.location[2]
         t["dims_hwl"][k] = o.dims_hwl
         t["heading_bin"][k], t["heading_res"][k] = hb[0], hr[0]

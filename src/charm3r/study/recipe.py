@@ -74,24 +74,22 @@ def learning_curve(run_dir, data_root, out_csv, *, dh_inches: int = 0, device: s
                    progress: bool = True, plot: str | Path | None = None) -> list[dict]:
     """Test each snapshot of ``run_dir`` (and ``model.pt``) at ``dh_inches``; write ``out_csv``
     (``CURVE_COLUMNS``) and, with ``plot``, a PNG of AP and MDE against training images."""
-    from ..train.loop import load_checkpoint
+    from ..train import load_config
+    from ..train.data import EpochSampler, run_frames
 
     run = Path(run_dir)
     snaps = sorted((run / "snapshots").glob("step*.pt"))
     final = run / "model.pt"
     if not snaps and not final.is_file():
         raise ConfigError(f"{run}: no snapshots/step*.pt and no model.pt (train with train.snapshot_every_steps)")
-    rows, drops = [], []
-    batch = None
+    cfg = load_config(run / "config.yaml")  # the run's own, which every snapshot carries too
+    batch = cfg.optim.batch_size
+    per_epoch = EpochSampler.steps_per_epoch(sum(len(f) for f in run_frames(cfg)), batch)
+    drops = [e * per_epoch * batch for e in cfg.optim.lr_steps]  # where the learning rate steps down, in images
+    rows = []
     for ckpt in snaps + ([final] if final.is_file() else []):
-        meta = load_checkpoint(ckpt)
-        cfg = meta["config"]
-        batch = cfg["optim"]["batch_size"]
-        if not drops:  # where the learning rate steps down, in training images
-            per_epoch = _steps_of_run(cfg) // cfg["optim"]["epochs"]
-            drops = [e * per_epoch * batch for e in cfg["optim"]["lr_steps"]]
         m = re.fullmatch(r"step(\d+)\.pt", ckpt.name)
-        step = int(m.group(1)) if m else _steps_of_run(cfg)  # the final model: every step of the run
+        step = int(m.group(1)) if m else cfg.optim.epochs * per_epoch  # the final model: every step of the run
         if rows and rows[-1]["step"] == str(step):
             continue  # the last snapshot is the final model
         doc = _tested(ckpt, data_root, dh_inches, run / "curve" / ckpt.stem, device=device, progress=progress)
@@ -102,18 +100,6 @@ def learning_curve(run_dir, data_root, out_csv, *, dh_inches: int = 0, device: s
         plot_curve(rows, plot, title=f"{run.name} at dH = {dh_inches:+d} in ({Path(data_root).name} val)",
                    lr_drops=drops)
     return rows
-
-
-def _steps_of_run(cfg: dict) -> int:
-    """All optimiser steps of a finished run: epochs x steps per epoch of its training set."""
-    from ..train import config_from_dict
-    from ..train.data import EpochSampler, training_frames
-
-    c = config_from_dict(cfg)
-    frames = training_frames(c.data.root, c.data.train_heights, split=c.data.split, base_height_m=c.data.base_height_m,
-                             max_frames=c.data.max_frames, image_set=c.data.image_set)
-    n = sum(len(f) for f in frames)
-    return c.optim.epochs * EpochSampler.steps_per_epoch(n, c.optim.batch_size)
 
 
 MIN_MDE_N = 20  # an MDE over fewer matched predictions is not drawn

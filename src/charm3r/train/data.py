@@ -47,26 +47,22 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     from ..geometry import box3d_center, project_points
     from ..model.ground import fit_alpha
 
-    values = {c: [] for c in TARGET_CLASSES}
+    cls, v_c, v_b, v_c2d, h2d = [], [], [], [], []
     for ds in datasets:
         for i in range(len(ds)):
             s = ds[i]
-            objs = [o for o in s.objects if keep_for_training(o, targets)]
-            if not objs:
-                continue
-            K = s.calib.K
-            loc = np.array([o.location for o in objs], np.float64)
-            dims = np.array([o.dims_hwl for o in objs], np.float64)
-            box = np.array([o.box2d for o in objs], np.float64)
-            v_c = project_points(box3d_center(loc, dims), K)[:, 1]
-            v_b = project_points(loc, K)[:, 1]
-            v_c2d, h2d = (box[:, 1] + box[:, 3]) / 2, box[:, 3] - box[:, 1]
-            ok = np.abs(v_c - v_c2d) >= min_lever_px if mode == "product" else np.ones(len(objs), bool)
-            alpha = fit_alpha(v_b[ok], v_c[ok], v_c2d[ok], h2d[ok], mode=mode)
-            for o, a in zip([o for o, k in zip(objs, ok) if k], alpha):
-                values[o.cls].append(float(a))
-    prior = [float(np.median(values[c])) if values[c] else 0.0 for c in TARGET_CLASSES]
-    return prior, [len(values[c]) for c in TARGET_CLASSES]
+            for o in s.objects:
+                if keep_for_training(o, targets):
+                    cls.append(TARGET_CLASSES.index(o.cls))
+                    v_c.append(project_points(box3d_center(o.location, o.dims_hwl), s.calib.K)[1])
+                    v_b.append(project_points(o.location, s.calib.K)[1])
+                    v_c2d.append((o.box2d[1] + o.box2d[3]) / 2)
+                    h2d.append(o.box2d[3] - o.box2d[1])
+    cls, v_c, v_b, v_c2d, h2d = (np.asarray(x, np.float64) for x in (cls, v_c, v_b, v_c2d, h2d))
+    ok = np.abs(v_c - v_c2d) >= min_lever_px if mode == "product" else np.ones(len(cls), bool)
+    alpha = fit_alpha(v_b[ok], v_c[ok], v_c2d[ok], h2d[ok], mode=mode)
+    per_class = [alpha[cls[ok] == k] for k in range(len(TARGET_CLASSES))]
+    return [float(np.median(a)) if len(a) else 0.0 for a in per_class], [len(a) for a in per_class]
 
 
 def training_frames(root, heights, *, split: str = "train", base_height_m: float = 1.511,
@@ -89,6 +85,13 @@ def training_frames(root, heights, *, split: str = "train", base_height_m: float
             ds.frame_ids = ds.frame_ids[:max_frames]
         out.append(ds)
     return out
+
+
+def run_frames(cfg) -> list:
+    """The training frames a run config's ``data`` section names (:func:`training_frames`)."""
+    d = cfg.data
+    return training_frames(d.root, d.train_heights, split=d.split, base_height_m=d.base_height_m,
+                           max_frames=d.max_frames, image_set=d.image_set)
 
 
 class TrainSet(torch.utils.data.Dataset):

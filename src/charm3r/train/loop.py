@@ -25,8 +25,8 @@ from ..data.targets import TARGET_CLASSES
 from ..errors import ConfigError
 from ..model import Detector
 from .config import Config, config_from_dict
-from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, training_frames
-from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_terms
+from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, run_frames
+from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_options, loss_terms
 
 CHECKPOINT_VERSION = 1
 
@@ -184,9 +184,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
                                        rule=cfg.loss.htl_rule)
                if cfg.loss.htl else ConstantWeights())
 
-    frames = training_frames(cfg.data.root, cfg.data.train_heights, split=cfg.data.split,
-                             base_height_m=cfg.data.base_height_m, max_frames=cfg.data.max_frames,
-                             image_set=cfg.data.image_set)
+    frames = run_frames(cfg)
     dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
                        seed=cfg.train.seed)
     steps_per_epoch = EpochSampler.steps_per_epoch(len(dataset), cfg.optim.batch_size)
@@ -241,18 +239,10 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         lr = learning_rate(cfg, step, steps_per_epoch)
         for g in optimizer.param_groups:
             g["lr"] = lr
-        boxes, cls, mask, cells = gather_rois(batch)
-        if boxes.shape[0] == 0:  # keep every parameter in the graph; the ROI losses are zeroed
-            H, W = batch["image"].shape[-2:]
-            boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=dev)
-            cls = torch.zeros(1, dtype=torch.long, device=dev)
-            cells = None
-        elif cfg.train.rois == "gt":
-            cells = None
+        boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
         with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
             out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
-        terms = loss_terms(out_, batch, stride=model.roi.stride, branch_weight=cfg.loss.branch_weight,
-                           bottom_weight=cfg.loss.bottom_weight if cfg.model.depth_mode != "regress" else 0.0)
+        terms = loss_terms(out_, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
         loss = sum(weights.weights[k] * terms[k] for k in TERMS)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()

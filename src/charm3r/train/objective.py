@@ -16,14 +16,29 @@ TASK_PARENTS = {"heatmap": (), "offset2d": (), "size2d": (),
 TERMS = tuple(TASK_PARENTS)
 
 
-def gather_rois(batch: dict):
+def gather_rois(batch: dict, rois: str = "predicted"):
     """The batch's objects: GT 2D boxes as ``(N, 5)`` ROIs, their classes, the flat (image, slot)
-    mask and their ``(N, 2)`` (image, flat heatmap cell) pairs, where GUP reads its training ROIs."""
+    mask and, for ``rois="predicted"`` (``train.rois``), their ``(N, 2)`` (image, flat heatmap cell)
+    pairs, where GUP reads its training ROIs (None for ``gt``: the GT boxes are the ROIs).
+
+    A batch without objects gets one whole-image ROI of class 0 (every parameter stays in the graph;
+    :func:`loss_terms` zeroes the ROI losses) and no cells."""
     mask = batch["mask"]
     b_idx = torch.arange(mask.shape[0], device=mask.device)[:, None].expand_as(mask)[mask]
+    if b_idx.numel() == 0:
+        H, W = batch["image"].shape[-2:]
+        boxes = torch.tensor([[0.0, 0.0, 0.0, W - 1.0, H - 1.0]], device=mask.device)
+        return boxes, torch.zeros(1, dtype=torch.long, device=mask.device), mask, None
     boxes = torch.cat([b_idx[:, None].to(batch["box2d"].dtype), batch["box2d"][mask]], dim=1)
-    cells = torch.stack([b_idx, batch["index"][mask]], dim=1)
+    cells = torch.stack([b_idx, batch["index"][mask]], dim=1) if rois == "predicted" else None
     return boxes, batch["cls"][mask], mask, cells
+
+
+def loss_options(loss_cfg, depth_mode: str) -> dict:
+    """:func:`loss_terms`'s weights from a ``loss`` config section for a model of ``depth_mode``
+    (the bottom-centre term needs a ground branch: ``regress`` models get none)."""
+    return {"branch_weight": loss_cfg.branch_weight,
+            "bottom_weight": loss_cfg.bottom_weight if depth_mode != "regress" else 0.0}
 
 
 def _at(dense: torch.Tensor, index: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -52,12 +67,9 @@ def loss_terms(out: dict, batch: dict, *, stride: int = 4, branch_weight: float 
     t["offset2d"] = F.l1_loss(_at(out["offset2d"].float(), index, mask), batch["offset2d"][mask])
     size_cells = (batch["size2d"][mask] / stride).clamp(min=0.25)
     t["size2d"] = F.l1_loss(_at(out["size2d"].float(), index, mask), torch.log(size_cells))
-    gt_box = batch["box2d"][mask]
-    gt_size = (gt_box[:, 2:] - gt_box[:, :2]).clamp(min=1.0)
-    c3d = (gt_box[:, :2] + gt_box[:, 2:]) / 2 + batch["offset3d"][mask] * gt_size
     roi = r["box2d"].detach()
     roi_size = (roi[:, 2:] - roi[:, :2]).clamp(min=1.0)
-    t["offset3d"] = F.l1_loss(r["offset3d"], (c3d - (roi[:, :2] + roi[:, 2:]) / 2) / roi_size)
+    t["offset3d"] = F.l1_loss(r["offset3d"], (batch["center3d"][mask] - (roi[:, :2] + roi[:, 2:]) / 2) / roi_size)
     dims_gt = batch["dims_hwl"][mask]
     t["size3d"] = (laplacian_aleatoric_loss(r["dims_hwl"][:, 0], dims_gt[:, 0], r["h_logvar"])
                    + F.l1_loss(r["dims_hwl"][:, 1:], dims_gt[:, 1:]) * 2 / 3)
@@ -137,10 +149,8 @@ class HierarchicalTaskWeights:
             c = math.prod(progress[p] for p in ps)
             if self.rule == "inverted":
                 self.weights[k] = c ** (1.0 - t) if t < 1.0 else 1.0
-            elif 1.0 - c <= 0.0:
-                self.weights[k] = 1.0
-            else:
-                self.weights[k] = min(t ** (1.0 - c), 1.0)
+            else:  # t <= 1 and an exponent > 0 keep it <= 1
+                self.weights[k] = t ** (1.0 - c) if c < 1.0 else 1.0
         return dict(self.weights)
 
     def state_dict(self) -> dict:
