@@ -20,6 +20,7 @@ declare -A RUN=(
   [charm3r]=""
   [alpha_zero_init]="--set model.alpha_init=zero"
   [bottom_loss]="--set loss.bottom_weight=1.0"
+  [alpha_bottom]="--set loss.bottom_weight=1.0 --set model.alpha_grad=bottom"
   [gt_rois]="--set model.depth_mode=regress --set train.rois=gt"
   [scratch]="--set model.depth_mode=regress --set model.backbone_weights=null"
   [htl_gup]="--set model.depth_mode=regress --set loss.htl=true --set loss.htl_window=3"
@@ -27,7 +28,7 @@ declare -A RUN=(
   [filter_after]="--set model.depth_mode=regress --set targets.filter_on=augmented"
   [frames_320]="--set model.depth_mode=regress --set data.root=data/recipe-320 --set optim.epochs=47 --set optim.warmup_epochs=16 --set optim.lr_steps=[31] --set train.snapshot_every_steps=0"
 )
-ORDER=(source charm3r alpha_zero_init bottom_loss gt_rois scratch htl_old frames_320 htl_gup filter_after)
+ORDER=(source charm3r alpha_zero_init bottom_loss alpha_bottom gt_rois scratch htl_old frames_320 htl_gup filter_after)
 [ $# -gt 0 ] && ORDER=("$@")
 
 for name in "${ORDER[@]}"; do
@@ -41,7 +42,7 @@ for name in "${ORDER[@]}"; do
 done
 
 models=()
-for name in source charm3r alpha_zero_init bottom_loss gt_rois scratch htl_old frames_320 htl_gup filter_after; do
+for name in source charm3r alpha_zero_init bottom_loss alpha_bottom gt_rois scratch htl_old frames_320 htl_gup filter_after; do
   [ -f $RUNS/$name/model.pt ] && models+=("$name=$RUNS/$name/model.pt")
 done
 $BIN/charm3r compare "${models[@]}" --data $DATA --height 0 --out docs/results/recipe/dh0.csv --work $RUNS/tests --quiet

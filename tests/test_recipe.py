@@ -137,3 +137,53 @@ def test_learning_curve_and_compare_on_a_tiny_run(small_dataset, tmp_path):
 
     with pytest.raises(ConfigError, match="given twice"):
         parse_named([f"a={final}", f"a={final}"])
+
+
+def _fused_outputs(alpha_grad):
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad=alpha_grad))
+    with torch.no_grad():  # a 3D centre off the 2D box centre: alpha's lever is 0 at initialisation
+        m.roi.out.bias.uniform_(-0.3, 0.3)
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    return m, b, m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+
+
+def _grads(loss, *tensors):
+    return [g if g is not None else torch.zeros_like(t)
+            for g, t in zip(torch.autograd.grad(loss, tensors, retain_graph=True, allow_unused=True), tensors)]
+
+
+@pytest.mark.parametrize("alpha_grad", ["depth", "bottom"])
+def test_alpha_grad_decides_what_trains_alpha(alpha_grad):
+    m, b, out = _fused_outputs(alpha_grad)
+    r = out["rois"]
+    depth_only = loss_terms(out, b)["depth"]
+    bottom_only = loss_terms(out, b, bottom_weight=1.0)["depth"] - depth_only
+    size2d = out["size2d"]
+    g_alpha_depth, g_size_depth = _grads(depth_only, r["alpha"], size2d)
+    g_alpha_bottom, g_size_bottom = _grads(bottom_only, r["alpha"], size2d)
+    # the fused depth trains the 2D box through the ground depth either way
+    assert g_size_depth.abs().sum() > 0
+    assert g_alpha_bottom.abs().sum() > 0
+    if alpha_grad == "depth":
+        assert g_alpha_depth.abs().sum() > 0 and g_size_bottom.abs().sum() > 0
+    else:
+        # alpha learns from the bottom-centre term alone, and that term reaches nothing else
+        assert g_alpha_depth.abs().sum() == 0 and g_size_bottom.abs().sum() == 0
+
+
+def test_alpha_grad_leaves_the_outputs_unchanged():
+    _, _, a = _fused_outputs("depth")
+    _, _, b = _fused_outputs("bottom")
+    for k in ("z", "z_ground", "z_reg", "v_b", "v_b_loss", "alpha"):
+        torch.testing.assert_close(a["rois"][k], b["rois"][k])
+
+
+def test_alpha_grad_bottom_needs_the_bottom_term():
+    from charm3r.train.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match="bottom_weight"):
+        config_from_dict({"model": {"alpha_grad": "bottom"}})
+    assert config_from_dict({"model": {"alpha_grad": "bottom", "depth_mode": "regress"}}).model.alpha_grad == "bottom"
+    assert config_from_dict({"model": {"alpha_grad": "bottom"}, "loss": {"bottom_weight": 1.0}}).loss.bottom_weight == 1.0

@@ -45,6 +45,13 @@ class DetectorConfig:
     ``alpha_init``: ``labels``: training starts alpha at each class's median of the alpha that puts
     ``v_b`` on the projected GT bottom centre of the training labels (the ``alpha_prior`` buffer,
     computed by ``charm3r.train``; the head learns the residual); ``zero``: alpha starts at 0.
+
+    ``alpha_grad``: what trains alpha. ``depth`` (the paper): the fused depth loss, through the
+    ground depth. ``bottom`` (ours): only the bottom-centre L1 term (``loss.bottom_weight``), which
+    then reaches alpha alone (the 2D box and ``v_c`` are detached in it); the fused depth loss still
+    trains the 2D box through the ground depth but not alpha. Inside the average the fused loss
+    cannot tell a long regressed branch from a short ground branch; this anchors the ground branch
+    on the geometry. The outputs are the same function of the weights either way.
     """
 
     backbone: str = "regnetx_002"
@@ -58,8 +65,11 @@ class DetectorConfig:
     ground_stop_grad: bool = True
     ses_scales: tuple[float, ...] = (0.83, 1.0)
     alpha_init: str = "labels"
+    alpha_grad: str = "depth"
 
     def __post_init__(self):
+        if self.alpha_grad not in ("depth", "bottom"):
+            raise ValueError(f"alpha_grad must be depth or bottom, got {self.alpha_grad!r}")
         if self.alpha_init not in ("labels", "zero"):
             raise ValueError(f"alpha_init must be labels or zero, got {self.alpha_init!r}")
         if self.depth_mode not in DEPTH_MODES:
@@ -131,7 +141,11 @@ class Detector(nn.Module):
         lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
         v_c_ground = v_c.detach() if cfg.ground_stop_grad else v_c
         alpha = out["alpha"][:, 0] + self.alpha_prior[cls_idx]
-        v_b = bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
+        if cfg.alpha_grad == "bottom":
+            v_b = bottom_centre_v(v_c_ground, cv, h2d, alpha.detach(), mode=cfg.alpha_mode)
+            v_b_loss = bottom_centre_v(v_c.detach(), cv.detach(), h2d.detach(), alpha, mode=cfg.alpha_mode)
+        else:
+            v_b = v_b_loss = bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
         z_ground = ground_depth(v_b, fy, cy, H, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
         lam = torch.sigmoid(out["lam"][:, 0])
         z = fuse_depth(cfg.depth_mode, z_geo=z_geo, z_res=z_res, z_ground=z_ground, lam=lam)
@@ -142,7 +156,7 @@ class Detector(nn.Module):
               "learned": torch.logaddexp(lv_reg, lv_g) - math.log(4.0)}[cfg.depth_mode]
         return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
                 "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
-                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": alpha, "v_b": v_b, "box2d": b}
+                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": alpha, "v_b": v_b, "v_b_loss": v_b_loss, "box2d": b}
 
     def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> dict:
         """Dense maps and per-ROI outputs. ``roi_cells (N, 2)`` = (batch, flat stride-4 cell): the ROIs

@@ -134,6 +134,14 @@ class Config:
     train: RunConfig = field(default_factory=RunConfig)
     test: TestConfig = field(default_factory=TestConfig)
 
+    def __post_init__(self):
+        from ..model.ground import FUSED_DEPTH_MODES
+
+        if (self.model.alpha_grad == "bottom" and self.loss.bottom_weight == 0
+                and self.model.depth_mode in FUSED_DEPTH_MODES + ("ground",)):
+            raise ValueError("model.alpha_grad: bottom trains alpha from the bottom-centre term only; "
+                             "set loss.bottom_weight > 0")
+
     def to_dict(self) -> dict:
         def plain(v):
             if isinstance(v, tuple):

@@ -54,7 +54,8 @@ def loss_terms(out: dict, batch: dict, *, stride: int = 4, branch_weight: float 
     """Per-task losses (scalars) of one batch. With ``branch_weight`` > 0 the regressed and the
     ground depth get their own Laplacian losses too (``charm3r_aux``), added to the depth term; with
     ``bottom_weight`` > 0 an L1 loss on the bottom-centre row ``v_b`` against the projected GT bottom
-    centre, in units of the ROI's height (ours), joins it too.
+    centre, in units of the ROI's height (ours), joins it too (on ``v_b_loss``: the same row, through
+    which only alpha learns when the model's ``alpha_grad`` is ``bottom``).
 
     The 3D-centre offset is learned relative to the ROI the heads saw (the predicted 2D box with
     GUP's ROIs), so ``u_c, v_c`` land on the projected GT 3D centre either way."""
@@ -80,7 +81,7 @@ def loss_terms(out: dict, batch: dict, *, stride: int = 4, branch_weight: float 
         depth = depth + branch_weight * (laplacian_aleatoric_loss(r["z_reg"], z_gt, r["lv_reg"])
                                          + laplacian_aleatoric_loss(r["z_ground"], z_gt, r["lv_ground"]))
     if bottom_weight > 0:
-        depth = depth + bottom_weight * F.l1_loss(r["v_b"] / roi_size[:, 1], batch["bottom_v"][mask] / roi_size[:, 1])
+        depth = depth + bottom_weight * F.l1_loss(r["v_b_loss"] / roi_size[:, 1], batch["bottom_v"][mask] / roi_size[:, 1])
     t["depth"] = depth
     return t
 
