@@ -268,3 +268,24 @@ def test_more_scenes_extend_a_folder_to_what_one_run_gives(tmp_path):
     assert tree_digest(tmp_path / "grown") == tree_digest(tmp_path / "once")
     with pytest.raises(ConfigError, match="val_scenes: 2 != 1"):  # fewer is refused
         generate(tmp_path / "grown", small, progress=False)
+
+
+def test_generate_cleans_only_its_own_half_written_files(tmp_path):
+    from charm3r.errors import ConfigError
+
+    cfg = GenerateConfig(train_scenes=2, val_scenes=0)
+    generate(tmp_path, cfg, progress=False)
+    d = tmp_path / "height0" / "training"
+    (d / "label" / "000001.txt").unlink()  # scene 1 was killed mid-write
+    stray = d / "image" / ".tmp-000001.png-k3x_9a2b"
+    stray.write_bytes(b"half a png")
+    keep = [tmp_path / ".tmp-notes", d / "image" / ".tmp-mine.png-abcdefgh",
+            d / "image" / ".tmp-000000.png-abcdefgh"]  # a user's file, a foreign name, a done frame's
+    for p in keep:
+        p.write_text("not charm3r's")
+    with pytest.raises(ConfigError):  # a refused run touches nothing
+        generate(tmp_path, GenerateConfig(train_scenes=2, val_scenes=0, seed=1), progress=False)
+    assert stray.exists()
+    generate(tmp_path, cfg, progress=False)
+    assert not stray.exists() and (d / "label" / "000001.txt").is_file()
+    assert all(p.read_text() == "not charm3r's" for p in keep)

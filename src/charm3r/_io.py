@@ -1,7 +1,8 @@
 """Atomic file writes: every output goes to a temporary name in the same folder, then is renamed.
 
 A reader never sees half a file, and a job killed mid-write leaves at most a stray ``.tmp-*`` file
-that the next write of the same name replaces.
+that the next write of the same name replaces. Files get the mode an ``open()`` would give them
+(``0666`` less the umask), not ``mkstemp``'s private ``0600``.
 """
 
 from __future__ import annotations
@@ -14,11 +15,21 @@ from pathlib import Path
 from typing import Any
 
 
+TMP_PREFIX = ".tmp-"
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{path.name}-", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f"{TMP_PREFIX}{path.name}-", dir=path.parent)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)

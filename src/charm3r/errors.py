@@ -32,3 +32,23 @@ class DataFormatError(Charm3rError):
 
 class ConfigError(Charm3rError):
     """An unknown, mistyped or out-of-range configuration key or command-line argument."""
+
+
+class NonFiniteError(Charm3rError):
+    """Training met a non-finite loss or gradient (the step was not applied), or a checkpoint holds
+    non-finite weights."""
+
+
+def check_number(name: str, value, *, gt=None, ge=None, le=None) -> None:
+    """A :class:`ConfigError` unless ``value`` is finite (where not None) and within the bounds:
+    ``> gt``, ``>= ge``, ``<= le``. For configs' ``__post_init__``."""
+    import math
+
+    if value is None:
+        return
+    bounds = [f"> {gt}" for _ in [gt] if gt is not None] + [f">= {ge}" for _ in [ge] if ge is not None] \
+        + [f"<= {le}" for _ in [le] if le is not None]
+    ok = math.isfinite(value) and (gt is None or value > gt) and (ge is None or value >= ge) \
+        and (le is None or value <= le)
+    if not ok:
+        raise ConfigError(f"{name} must be {' and '.join(bounds) or 'finite'}, got {value!r}")

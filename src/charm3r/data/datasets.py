@@ -16,6 +16,7 @@ height from each calib's ``gd_to_cam`` line, else from a per-dataset default, un
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -28,6 +29,17 @@ from .kitti import KITTI_CLASSES, Calibration, Object3D, read_calib, read_image,
 
 KITTI_DEFAULT_HEIGHT_M = 1.65
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# a frame id names files inside the dataset's and the output's folders: no separators, no ".."
+FRAME_ID_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+def check_frame_id(fid: str, *, path=None, line: int | None = None) -> str:
+    """``fid`` if it is a safe file stem (``[A-Za-z0-9_.-]+``, not ``.`` or ``..``), else a
+    :class:`DataFormatError` naming ``path`` and ``line``."""
+    if not FRAME_ID_RE.match(fid) or fid in (".", ".."):
+        raise DataFormatError(f"bad frame id {fid!r}: a frame id is letters, digits, '_', '.' and '-' "
+                              "only (no path separators, not '.' or '..')", path=path, line=line)
+    return fid
 
 
 @dataclass
@@ -55,10 +67,10 @@ def read_image_set(path: str | os.PathLike) -> list[str]:
     path = Path(path)
     if not path.is_file():
         raise DataFormatError("image set file not found", path=path)
-    ids = [line.strip() for line in path.read_text().splitlines() if line.strip()]
-    for i, fid in enumerate(ids, start=1):
-        if any(c.isspace() for c in fid):
-            raise DataFormatError(f"bad frame id {fid!r}", path=path, line=i)
+    ids = []
+    for i, line in enumerate(path.read_text().splitlines(), start=1):
+        if line.strip():
+            ids.append(check_frame_id(line.strip(), path=path, line=i))
     return ids
 
 

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..errors import NonFiniteError
 from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
 from .decode import decode_heading, decode_peaks, predicted_rois
@@ -121,6 +122,9 @@ class Detector(nn.Module):
     def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> dict:
         """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
         cfg = self.config
+        if not bool(torch.isfinite(boxes).all()):  # roi_align crashes the process on NaN boxes
+            raise NonFiniteError(f"{int((~torch.isfinite(boxes)).any(1).sum())} of {len(boxes)} ROI boxes are "
+                                 "NaN or inf: the weights have diverged")
         onehot = nn.functional.one_hot(cls_idx, len(CLASS_NAMES))
         out = self.roi(feat, boxes, K, onehot)
         b = boxes[:, 1:]

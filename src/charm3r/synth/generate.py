@@ -14,13 +14,15 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
+import re
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .. import __version__
-from .._io import atomic_save_image, atomic_write_json, atomic_write_text
+from .._io import TMP_PREFIX, atomic_save_image, atomic_write_json, atomic_write_text
 from ..data.datasets import multi_height_dir
 from ..data.kitti import calib_from_camera, write_calib, write_label
 from ..errors import ConfigError
@@ -127,6 +129,33 @@ def unit_done(root: Path, cfg: GenerateConfig, split: str, scene_index: int) -> 
                for fid in cfg.frame_ids(split, scene_index) for h in cfg.heights(split))
 
 
+def remove_stray_temps(root: Path, cfg: GenerateConfig, units) -> int:
+    """Delete the half-written files a killed run left for the frames of ``units`` (and nothing
+    else: only this generator's own temporary names of those frames' files, so a shard running
+    beside this one keeps its own). Returns how many were deleted."""
+    mine = {}
+    for split, idx in units:
+        for h in cfg.heights(split):
+            d = multi_height_dir(root, split, h)
+            for fid in cfg.frame_ids(split, idx):
+                for sub, suffix in (("image", ".png"), ("calib", ".txt"), ("label", ".txt")):
+                    mine.setdefault(d / sub, set()).add(f"{fid}{suffix}")
+    n = 0
+    for folder, names in mine.items():
+        if not folder.is_dir():
+            continue
+        for entry in os.scandir(folder):
+            m = _TEMP_NAME.match(entry.name)
+            if m and m.group(1) in names and entry.is_file(follow_symlinks=False):
+                os.unlink(entry.path)
+                n += 1
+    return n
+
+
+# the temporary name charm3r._io gives a file it is writing: .tmp-<name>-<mkstemp's 8 characters>
+_TEMP_NAME = re.compile("^" + re.escape(TMP_PREFIX) + r"(.+)-[A-Za-z0-9_]{8}$")
+
+
 def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, renderer) -> int:
     """Render one scene's frames at all its split's heights; returns the number of labels written."""
     from .scene import build_scene
@@ -223,13 +252,12 @@ def generate(out, cfg: GenerateConfig, *, workers: int = 1, shard: tuple[int, in
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     _check_recipe(root, cfg)
-    for stray in root.rglob(".tmp-*"):  # half-written files of a killed run, once the settings agree
-        stray.unlink()
     write_image_sets(root, cfg)
     i_shard, n_shard = shard
     units = [(s, i) for s in ("train", "val") for i in range(cfg.scenes(s))]
     mine = [u for k, u in enumerate(units) if k % n_shard == i_shard]
     todo = [u for u in mine if not unit_done(root, cfg, *u)]
+    remove_stray_temps(root, cfg, todo)
     preset = PRESETS[cfg.preset]
     bar = tqdm(total=len(mine), initial=len(mine) - len(todo), desc="render scenes", unit="scene",
                disable=not progress)

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import os
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -20,7 +22,7 @@ import yaml
 
 from ..data.augment import AugmentConfig
 from ..data.targets import TargetConfig
-from ..errors import ConfigError
+from ..errors import ConfigError, check_number
 from ..model import DetectorConfig
 
 
@@ -44,6 +46,8 @@ class DataConfig:
             raise ValueError("train_heights must name at least one height")
         if any(v <= 0 or v % 32 for v in self.input_wh):
             raise ValueError(f"input_wh must be positive multiples of 32, got {list(self.input_wh)}")
+        check_number("base_height_m", self.base_height_m, gt=0)
+        check_number("max_frames", self.max_frames, ge=1)
 
 
 @dataclass(frozen=True)
@@ -62,8 +66,16 @@ class OptimConfig:
     grad_clip_norm: float | None = None
 
     def __post_init__(self):
-        if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch_size must be >= 1")
+        check_number("epochs", self.epochs, ge=1)
+        check_number("batch_size", self.batch_size, ge=1)
+        check_number("lr", self.lr, gt=0)
+        check_number("weight_decay", self.weight_decay, ge=0)
+        check_number("warmup_epochs", self.warmup_epochs, ge=0)
+        check_number("warmup_start_lr", self.warmup_start_lr, gt=0)
+        check_number("lr_gamma", self.lr_gamma, gt=0)
+        check_number("grad_clip_norm", self.grad_clip_norm, gt=0)
+        for step in self.lr_steps:
+            check_number("lr_steps", step, ge=1)
 
 
 @dataclass(frozen=True)
@@ -87,8 +99,8 @@ class LossConfig:
             raise ValueError("htl_window must be >= 3")
         if self.htl_rule not in ("gup", "inverted"):
             raise ValueError(f"htl_rule must be gup or inverted, got {self.htl_rule!r}")
-        if self.branch_weight < 0 or self.bottom_weight < 0:
-            raise ValueError("branch_weight and bottom_weight must be >= 0")
+        check_number("branch_weight", self.branch_weight, ge=0)
+        check_number("bottom_weight", self.bottom_weight, ge=0)
 
 
 @dataclass(frozen=True)
@@ -112,6 +124,10 @@ class RunConfig:
     def __post_init__(self):
         if self.rois not in ("predicted", "gt"):
             raise ValueError(f"rois must be predicted or gt, got {self.rois!r}")
+        check_number("workers", self.workers, ge=0)
+        check_number("log_every_steps", self.log_every_steps, ge=1)
+        check_number("checkpoint_every_steps", self.checkpoint_every_steps, ge=0)
+        check_number("snapshot_every_steps", self.snapshot_every_steps, ge=0)
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,11 @@ class TestConfig:
     topk: int = 50
     score_threshold: float = 0.05
     batch_size: int = 8
+
+    def __post_init__(self):
+        check_number("topk", self.topk, ge=1)
+        check_number("score_threshold", self.score_threshold, ge=0)
+        check_number("batch_size", self.batch_size, ge=1)
 
 
 @dataclass(frozen=True)
@@ -158,6 +179,10 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
 
 
+# numbers in exponent notation without a dot, e.g. 1e-3, which YAML 1.1 leaves as strings
+_YAML11_FLOAT = re.compile(r"^[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$")
+
+
 def _coerce(value, tp, where: str):
     """``value`` checked (and converted: list -> tuple, int -> float) against the annotation ``tp``."""
     origin = typing.get_origin(tp)
@@ -192,8 +217,12 @@ def _coerce(value, tp, where: str):
             raise ConfigError(f"{where}: expected an integer, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str) and _YAML11_FLOAT.match(value.strip()):
+            value = float(value)  # YAML 1.1 reads 1e-3 (no dot) as a string
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
         return float(value)
     if tp is str:
         if not isinstance(value, str):
@@ -263,4 +292,16 @@ def load_config(path: str | os.PathLike, overrides: list[str] | None = None) -> 
         values = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
         raise ConfigError(f"{path}: not valid YAML: {exc}") from None
-    return config_from_dict(apply_overrides(values, overrides or []), source=str(path))
+    overrides = list(overrides or [])
+    try:
+        return config_from_dict(apply_overrides(values, overrides), source=str(path))
+    except ConfigError:
+        # blame the first --set that makes a valid file invalid, or the file itself
+        config_from_dict(values, source=str(path))
+        for k in range(1, len(overrides) + 1):
+            try:
+                config_from_dict(apply_overrides(values, overrides[:k]), source=str(path))
+            except ConfigError as exc:
+                message = str(exc).removeprefix(f"{path}: ")
+                raise ConfigError(f"--set {overrides[k - 1]}: {message}") from None
+        raise

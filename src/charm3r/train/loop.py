@@ -22,7 +22,7 @@ import torch
 
 from .._io import atomic_write_bytes, atomic_write_text
 from ..data.targets import TARGET_CLASSES
-from ..errors import ConfigError
+from ..errors import ConfigError, NonFiniteError
 from ..model import Detector
 from .config import Config, config_from_dict
 from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, run_frames
@@ -135,8 +135,16 @@ def model_from_checkpoint(path, device="cpu", *, loaded: dict | None = None) -> 
     caller has already read it."""
     ckpt = load_checkpoint(path) if loaded is None else loaded
     cfg = config_from_dict(ckpt["config"], source=str(path))
+    bad = [k for k, v in ckpt["model"].items()
+           if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise NonFiniteError(f"{path}: {len(bad)} of {len(ckpt['model'])} tensors hold NaN or inf "
+                             f"(first: {bad[0]}); the training that wrote it diverged")
     model = Detector(config=cfg.model, load_backbone_weights=False)
-    model.load_state_dict(ckpt["model"])
+    try:
+        model.load_state_dict(ckpt["model"])
+    except RuntimeError as exc:
+        raise ConfigError(f"{path}: its weights do not fit the model its config describes ({exc})") from None
     return model.to(device).eval(), cfg
 
 
@@ -240,19 +248,25 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         for g in optimizer.param_groups:
             g["lr"] = lr
         boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
-        with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+        try:
+            with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
+                out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+        except NonFiniteError as exc:
+            raise _diverged(f"forward pass ({exc})", None, epoch, step, last) from None
         terms = loss_terms(out_, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
         loss = sum(weights.weights[k] * terms[k] for k in TERMS)
+        if dist.world == 1 and not torch.isfinite(loss):  # with DDP every rank stops at the gradients
+            raise _diverged("loss", terms, epoch, step, last)
         optimizer.zero_grad(set_to_none=True)
         scaler.scale(loss).backward()
         if cfg.optim.grad_clip_norm:
             scaler.unscale_(optimizer)
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+        # float16's GradScaler skips a step with inf gradients by design; anywhere else they are fatal
+        if not scaler.is_enabled() and not _gradients_finite(model):
+            raise _diverged("gradient", terms, epoch, step, last)
         scaler.step(optimizer)
         scaler.update()
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"loss is {float(loss)} at step {step}: {({k: float(v) for k, v in terms.items()})}")
         for k in TERMS:
             sums[k] += float(terms[k].detach())
         counts += 1
@@ -294,6 +308,19 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     if dist.world > 1:
         torch.distributed.barrier()
     return final
+
+
+def _gradients_finite(model: torch.nn.Module) -> bool:
+    grads = [p.grad for p in model.parameters() if p.grad is not None]
+    return not grads or bool(torch.isfinite(torch.stack([torch.linalg.vector_norm(g.float()) for g in grads])).all())
+
+
+def _diverged(what: str, terms: dict, epoch: int, step: int, last: Path) -> NonFiniteError:
+    kept = f"{last} keeps the last checkpoint" if last.is_file() else "no checkpoint was written yet"
+    shown = f" (loss terms: {', '.join(f'{k} {float(v):.4g}' for k, v in terms.items())})" if terms else ""
+    return NonFiniteError(
+        f"training stopped at step {step} (epoch {epoch}): a non-finite {what}, before the optimiser step, "
+        f"so no weight changed{shown}; {kept}. Lower optim.lr or set optim.grad_clip_norm.")
 
 
 def _epoch_means(sums: dict, count: int, dist: Dist, dev) -> dict:
