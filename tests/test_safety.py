@@ -150,3 +150,89 @@ def test_a_checkpoint_that_does_not_fit_its_config_is_an_error(small_dataset, tm
     _tiny_checkpoint(small_dataset[0], tmp_path / "other.pt", config=load_config("configs/cpu.yaml"))
     with pytest.raises(ConfigError, match=r"other\.pt: its weights do not fit the model its config describes"):
         model_from_checkpoint(tmp_path / "other.pt")
+
+
+# ---- KITTI frames: labels in rectified camera 0, P2 = K [I | t] ------------------------------
+
+def _kitti_frame(root, *, offset=True):
+    """A KITTI-layout frame with a real calib (P2's fourth column kept or zeroed) and a car whose
+    label box is the exact projection of its 3D box through the whole P2."""
+    import numpy as np
+    from PIL import Image
+
+    from charm3r.data.kitti import Object3D, write_label
+    from charm3r.geometry import box2d_of_corners, box3d_corners
+    from test_kitti_io import KITTI_CALIB
+
+    base = root / "training"
+    for sub in ("image_2", "label_2", "calib"):
+        (base / sub).mkdir(parents=True, exist_ok=True)
+    lines = KITTI_CALIB.splitlines()
+    if not offset:
+        p2 = lines[2].split()
+        p2[4] = p2[8] = p2[12] = "0"
+        lines[2] = " ".join(p2)
+    (base / "calib" / "000000.txt").write_text("\n".join(lines) + "\n")
+    Image.fromarray(np.full((375, 1242, 3), 90, np.uint8)).save(base / "image_2" / "000000.png")
+    from charm3r.data import read_calib
+
+    P2 = read_calib(base / "calib" / "000000.txt").P2
+    loc, dims, ry = np.array([2.0, 1.65, 14.0]), np.array([1.5, 1.6, 3.9]), 0.4
+    box, _ = box2d_of_corners(box3d_corners(loc[None], dims[None], np.array([ry])), P2)
+    write_label(base / "label_2" / "000000.txt", [Object3D("Car", 0.0, 0, 0.0, box[0], dims, loc, ry)])
+    return base
+
+
+def test_a_kitti_label_projects_to_its_box_through_the_training_targets(tmp_path):
+    import numpy as np
+
+    from charm3r.data import KittiDataset
+    from charm3r.data.targets import TargetConfig
+    from charm3r.geometry import box3d_center, project_points
+    from charm3r.train.data import TrainSet, resize_to_input
+
+    _kitti_frame(tmp_path)
+    ds = KittiDataset(tmp_path)
+    s = ds[0]
+    assert np.abs(s.calib.offset_m - [0.0605, -0.0018, 0.0050]).max() < 1e-3
+    item = TrainSet([ds], input_wh=(448, 192), augment=None, targets=TargetConfig(), seed=0)[(0, 0)]
+    o = s.objects[0]
+    _, _, _, A = resize_to_input(s.image, s.calib.K, [], (448, 192))
+    # the projected 3D centre the targets use is the whole P2's projection of the label, in input px
+    c = project_points(box3d_center(o.location, o.dims_hwl), s.calib.P2)
+    expected = A[:, :2] @ c + A[:, 2]
+    got = item["center3d"][item["mask"]][0].numpy()
+    assert np.abs(got - expected).max() < 1.0 * A[1, 1]  # within 1 px of the original image
+    # and so does the 2D box: the label frame shifted into camera 2 projects onto the label box
+    from charm3r.data.kitti import shift_objects
+    from charm3r.geometry import box2d_of_corners, box3d_corners
+
+    m = shift_objects([o], s.calib.offset_m)[0]
+    P = np.concatenate([s.calib.K, np.zeros((3, 1))], 1)
+    box, _ = box2d_of_corners(box3d_corners(m.location[None], m.dims_hwl[None], np.array([m.rotation_y])), P)
+    assert np.abs(box[0] - o.box2d).max() < 1.0
+    unshifted, _ = box2d_of_corners(box3d_corners(o.location[None], o.dims_hwl[None], np.array([o.rotation_y])), P)
+    assert np.abs(unshifted[0] - o.box2d).max() > 2.0  # what dropping P2[:, 3] did
+
+
+def test_predict_writes_the_label_frame(tmp_path):
+    import numpy as np
+
+    from charm3r.data import KittiDataset
+    from charm3r.model import Detector, DetectorConfig
+    from charm3r.train.infer import predict_samples
+
+    _kitti_frame(tmp_path / "with")
+    _kitti_frame(tmp_path / "without", offset=False)
+    torch.manual_seed(0)
+    model = Detector(config=DetectorConfig(neck_channels=16))
+    runs = []
+    for name in ("with", "without"):
+        s = KittiDataset(tmp_path / name)[0]
+        (_, objs), = predict_samples(model, [s], input_wh=(448, 192), score_threshold=0.0, topk=5)
+        runs.append(np.array([o.location for o in objs]))
+    # the same image and intrinsics give the same camera-frame boxes; written out, they differ by
+    # exactly the label frame's offset from camera 2
+    assert len(runs[0]) == 5
+    offset = KittiDataset(tmp_path / "with")[0].calib.offset_m
+    np.testing.assert_allclose(runs[0], runs[1] - offset, atol=1e-9)

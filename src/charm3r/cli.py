@@ -34,13 +34,14 @@ def _cmd_generate(args) -> int:
 
 def _cmd_show(args) -> int:
     from .data import MultiHeightDataset
+    from .data.kitti import shift_objects
     from .viz import draw_scene
 
     ds = MultiHeightDataset(args.data, split=args.split, dh_inches=args.height)
     if not 0 <= args.index < len(ds):
         raise Charm3rError(f"--index {args.index} out of range: the split has {len(ds)} frames")
     s = ds[args.index]
-    draw_scene(s.image, s.camera, {"GT": s.objects}, args.out,
+    draw_scene(s.image, s.camera, {"GT": shift_objects(s.objects, s.calib.offset_m)}, args.out,
                title=f"{s.frame_id} {args.split} dh={args.height} in (H={s.cam_height_m:.3f} m)")
     print(args.out)
     return 0

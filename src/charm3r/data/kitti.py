@@ -11,6 +11,7 @@ the optional lines of the authors' multi-height data, ``gd_to_cam:`` (3x4 ground
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 from dataclasses import dataclass, field
@@ -20,7 +21,7 @@ import numpy as np
 
 from .._io import atomic_write_text
 from ..errors import DataFormatError
-from ..geometry import Camera, height_from_gd_to_cam
+from ..geometry import Camera, alpha_from_rotation_y, camera_offset_m, height_from_gd_to_cam
 
 KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc",
                  "DontCare")
@@ -108,6 +109,8 @@ _CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rec
                  "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4), "gd_to_cam": (3, 4),
                  "intrinsics": (3, 3)}
 _CALIB_ORDER = tuple(_CALIB_SHAPES)
+# a calib's focal lengths outside this range are typos or unit slips, not a camera (pixels)
+MIN_FOCAL_PX, MAX_FOCAL_PX = 10.0, 1e5
 
 
 @dataclass
@@ -128,6 +131,12 @@ class Calibration:
     def K(self) -> np.ndarray:
         """3x3 intrinsics of the left colour camera (``P2[:, :3]``)."""
         return self.P2[:, :3].copy()
+
+    @property
+    def offset_m(self) -> np.ndarray:
+        """Where the label frame's origin is in the camera's frame, ``P2 = K [I | offset]`` (metres):
+        KITTI labels are in rectified camera 0, about 6 cm beside camera 2; zero in rendered data."""
+        return camera_offset_m(self.P2)
 
     def cam_height_m(self, default_m: float | None = None) -> float:
         """Camera height from ``gd_to_cam``; else ``default_m``; else an error."""
@@ -188,9 +197,29 @@ def read_calib(path: str | os.PathLike) -> Calibration:
         mats[key] = vals.reshape(shape)
     if "P2" not in mats:
         raise DataFormatError("calib has no P2 line", path=path)
-    if mats["P2"][0, 0] <= 0 or mats["P2"][1, 1] <= 0:
+    fx, fy = mats["P2"][0, 0], mats["P2"][1, 1]
+    if fx <= 0 or fy <= 0:
         raise DataFormatError("P2 has a non-positive focal length", path=path)
+    if not (MIN_FOCAL_PX <= min(fx, fy) and max(fx, fy) <= MAX_FOCAL_PX and max(fx, fy) / min(fx, fy) <= 2):
+        raise DataFormatError(f"P2's focal lengths fx={fx:g}, fy={fy:g} px are not a camera's (expected "
+                              f"{MIN_FOCAL_PX:g} to {MAX_FOCAL_PX:g} px, nearly square pixels)", path=path)
     return Calibration(**mats)
+
+
+def shift_objects(objects: list[Object3D], delta_m) -> list[Object3D]:
+    """Copies of ``objects`` moved by ``delta_m`` (e.g. :attr:`Calibration.offset_m`, label frame ->
+    camera frame; its negative back): same ``rotation_y``, ``alpha`` seen from the new origin. A zero
+    ``delta_m`` returns the objects themselves."""
+    delta = np.asarray(delta_m, dtype=np.float64)
+    if not delta.any():
+        return list(objects)
+    out = []
+    for o in objects:
+        loc = np.asarray(o.location, dtype=np.float64) + delta
+        out.append(dataclasses.replace(o, location=loc, box2d=np.array(o.box2d, dtype=np.float64),
+                                       dims_hwl=np.array(o.dims_hwl, dtype=np.float64),
+                                       alpha=float(alpha_from_rotation_y(o.rotation_y, loc[0], loc[2]))))
+    return out
 
 
 def write_calib(path: str | os.PathLike, calib: Calibration) -> None:

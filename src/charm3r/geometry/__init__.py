@@ -17,6 +17,7 @@ from .camera import (
     Camera,
     affine_intrinsics,
     backproject,
+    camera_offset_m,
     check_intrinsics,
     height_from_gd_to_cam,
     pitch_rotation,

@@ -181,6 +181,15 @@ class Camera:
         return np.concatenate([self.R, t[:, None]], axis=1)
 
 
+def camera_offset_m(P) -> np.ndarray:
+    """``t`` of a projection ``P = K [I | t]`` (metres, ``(3,)``): a point ``X`` of the frame ``P``
+    projects from is at ``X + t`` in the camera's own frame. KITTI's ``P2`` projects from rectified
+    camera 0, the frame of its labels: ``t`` is about (0.06, 0, 0.003) m there, zero in rendered data."""
+    P = np.asarray(P, dtype=np.float64)
+    check_intrinsics(P)
+    return np.linalg.solve(P[:, :3], P[:, 3])
+
+
 def height_from_gd_to_cam(gd_to_cam) -> float:
     """Camera height (metres) encoded by a ground-to-camera ``(3, 4)`` matrix: ``(R^T t)[1]``."""
     gd_to_cam = np.asarray(gd_to_cam, dtype=np.float64)

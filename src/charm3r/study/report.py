@@ -193,6 +193,7 @@ def qualitative_figure(data_root, dh_inches: int, pred_dirs: dict, out: Path, *,
     """The validation frame with the most Moderate cars at ``dh_inches``: GT and each method's boxes,
     image and bird's-eye view (paper figure 11)."""
     from ..data import MultiHeightDataset, read_label
+    from ..data.kitti import shift_objects
     from ..viz import draw_scene
 
     ds = MultiHeightDataset(data_root, split="val", dh_inches=dh_inches)
@@ -207,5 +208,6 @@ def qualitative_figure(data_root, dh_inches: int, pred_dirs: dict, out: Path, *,
     for name, d in pred_dirs.items():
         p = Path(d) / f"{s.frame_id}.txt"
         groups[name] = [o for o in read_label(p, with_score=True) if o.score >= min_score] if p.is_file() else []
+    groups = {k: shift_objects(v, s.calib.offset_m) for k, v in groups.items()}  # into the camera's frame
     draw_scene(s.image, s.camera, groups, out,
                title=f"val {s.frame_id} at dH = {dh_inches:+d} in (camera {s.cam_height_m:.3f} m), score >= {min_score}")

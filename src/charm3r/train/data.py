@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from ..data import MultiHeightDataset, Sample
+from ..data.kitti import shift_objects
 from ..errors import DataFormatError
 from ..data.augment import AugmentConfig, random_augment, scale_shift_affine, warp_sample
 from ..data.targets import TargetConfig, build_targets, keep_for_training
@@ -51,7 +52,7 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     for ds in datasets:
         for i in range(len(ds)):
             s = ds[i]
-            for o in s.objects:
+            for o in shift_objects(s.objects, s.calib.offset_m):
                 if keep_for_training(o, targets):
                     cls.append(TARGET_CLASSES.index(o.cls))
                     v_c.append(project_points(box3d_center(o.location, o.dims_hwl), s.calib.K)[1])
@@ -117,7 +118,7 @@ class TrainSet(torch.utils.data.Dataset):
     def __getitem__(self, key):
         epoch, index = key
         s = self.sample(index)
-        image, K, objects = s.image, s.calib.K, s.objects
+        image, K, objects = s.image, s.calib.K, shift_objects(s.objects, s.calib.offset_m)
         prefilter = self.targets.filter_on == "original"
         if prefilter:  # GUP: the label rules act on the original labels
             objects = [o for o in objects if keep_for_training(o, self.targets)]

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..data import Object3D, Sample
+from ..data.kitti import shift_objects
 from ..geometry import backproject, rotation_y_from_alpha
 from ..model import CLASS_NAMES, Detector
 from .data import resize_to_input, to_input_tensor
@@ -79,7 +80,8 @@ def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, dev
                 start += n
         for s, det, Kb, A in zip(batch, dets, Ks, As):
             h, w = s.image.shape[:2]
-            objs = detections_to_objects(det, Kb.double().numpy(), A, (w, h))
+            # out of the camera's frame into the calib's label frame (KITTI: rectified camera 0)
+            objs = shift_objects(detections_to_objects(det, Kb.double().numpy(), A, (w, h)), -s.calib.offset_m)
             yield (s, objs, {k: v.cpu() for k, v in det.items()}) if extras else (s, objs)
 
     for s in samples:
