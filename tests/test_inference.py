@@ -141,7 +141,7 @@ def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path
         bad = images / "zzz_broken.png"
         bad.write_bytes(b"not a png at all")
         shutil.copy(calibs / f"{stems[0]}.txt", calibs / "zzz_broken.txt")
-        expect = "zzz_broken.png: unreadable image"
+        expect = "zzz_broken.png: cannot read image"
     elif case == "bad_height":
         extra, expect = ["--camera-height", "-1"], "--camera-height must be > 0"
     elif case == "no_height_in_calib":

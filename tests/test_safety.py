@@ -1,4 +1,7 @@
-"""Checkpoints are read as data: a crafted pickle cannot run code."""
+"""Safe and honest under bad input (issue 14): checkpoints read as data, no writes outside the
+output, numbers and data checked, KITTI frames handled as the labels mean them."""
+
+import os
 
 import pytest
 import torch
@@ -236,3 +239,165 @@ def test_predict_writes_the_label_frame(tmp_path):
     assert len(runs[0]) == 5
     offset = KittiDataset(tmp_path / "with")[0].calib.offset_m
     np.testing.assert_allclose(runs[0], runs[1] - offset, atol=1e-9)
+
+
+# ---- data --------------------------------------------------------------------------------------
+
+def test_a_16_bit_greyscale_png_is_scaled_not_clipped(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from charm3r.data import read_image
+
+    grey = np.array([[0, 257, 32768, 65535]], np.uint16)
+    Image.fromarray(grey).save(tmp_path / "g16.png")
+    rgb = read_image(tmp_path / "g16.png")
+    assert rgb.dtype == np.uint8 and rgb.shape == (1, 4, 3)
+    np.testing.assert_array_equal(rgb[..., 0], [[0, 1, 128, 255]])
+    assert (rgb[..., 0] == rgb[..., 2]).all()
+
+
+def test_a_floating_point_image_is_refused(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from charm3r.data import read_image
+    from charm3r.errors import DataFormatError
+
+    Image.fromarray(np.zeros((4, 4), np.float32)).save(tmp_path / "f.tiff")
+    with pytest.raises(DataFormatError, match=r"f\.tiff: floating-point image"):
+        read_image(tmp_path / "f.tiff")
+
+
+def test_camera_height_inf_is_named(small_dataset):
+    from charm3r.errors import Charm3rError
+    from charm3r.train.infer import collect_inputs
+
+    d = small_dataset[0] / "height0" / "validation"
+    with pytest.raises(Charm3rError, match=r"--camera-height must be > 0 m and finite, got inf"):
+        collect_inputs(d / "image", d / "calib", float("inf"))
+
+
+def _corrupt_png(src, dst):
+    """``src`` with its pixel data replaced by garbage under valid chunk CRCs: Pillow's verify()
+    accepts it, decoding fails."""
+    import struct
+    import zlib
+
+    data = bytearray(open(src, "rb").read())
+    i = data.index(b"IDAT") - 4
+    n = struct.unpack(">I", data[i:i + 4])[0]
+    junk = bytes((k * 37) % 251 for k in range(n))
+    data[i + 8:i + 8 + n] = junk
+    data[i + 8 + n:i + 12 + n] = struct.pack(">I", zlib.crc32(b"IDAT" + junk))
+    open(dst, "wb").write(bytes(data))
+
+
+def test_predict_decodes_every_image_before_it_writes(small_dataset, tmp_path, capsys):
+    import shutil
+
+    from PIL import Image
+
+    from charm3r.cli import main
+
+    d = small_dataset[0] / "height0" / "validation"
+    images = tmp_path / "images"
+    images.mkdir()
+    for p in sorted((d / "image").glob("*.png")):
+        shutil.copy(p, images / p.name)
+    _corrupt_png(images / "000000.png", images / "zzz.png")
+    shutil.copy(d / "calib" / "000000.txt", tmp_path / "calib.txt")
+    with Image.open(images / "zzz.png") as im:
+        im.verify()  # the old up-front check passed this file
+    _tiny_checkpoint(small_dataset[0], tmp_path / "m.pt")
+    rc = main(["predict", str(tmp_path / "m.pt"), "--images", str(images), "--calib", str(tmp_path / "calib.txt"),
+               "--out", str(tmp_path / "P"), "--quiet"])
+    assert rc == 2 and "zzz.png: cannot read image" in capsys.readouterr().err
+    assert not (tmp_path / "P").exists() or not any((tmp_path / "P").rglob("*.txt"))
+
+
+def test_predict_warns_when_the_focal_length_is_far_from_the_training_one(small_dataset, tmp_path, capsys):
+    from charm3r.cli import main
+
+    base = _kitti_frame(tmp_path / "kitti")
+    _tiny_checkpoint(small_dataset[0], tmp_path / "m.pt")  # trained on the rendered data: 353.9 px
+    args = ["predict", str(tmp_path / "m.pt"), "--camera-height", "1.65", "--quiet"]
+    assert main(args + ["--images", str(base / "image_2"), "--calib", str(base / "calib"), "--out", str(tmp_path / "P")]) == 0
+    err = capsys.readouterr().err
+    # 707 px x 0.361 (1242 px fitted into 448) = 255 px, 28% under 353.9
+    assert "warning: 1 image(s) (000000) reach the network at a focal length of 255 px" in err and "-28%" in err
+    d = small_dataset[0] / "height0" / "validation"
+    assert main(args + ["--images", str(d / "image"), "--calib", str(d / "calib"), "--out", str(tmp_path / "R")]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_resizing_keeps_pixels_square():
+    import numpy as np
+
+    from charm3r.data.augment import scale_shift_affine
+
+    A = scale_shift_affine((1242, 375), (448, 192))
+    assert A[0, 0] == A[1, 1] == pytest.approx(448 / 1242)
+    corners = A[:, :2] @ np.array([[0, 1241], [0, 374]]) + A[:, 2:]
+    assert corners.min() >= -0.5 and corners[0].max() <= 447.5 and corners[1].max() <= 191.5  # all of it, padded
+    np.testing.assert_array_equal(scale_shift_affine((448, 192), (448, 192)), [[1, 0, 0], [0, 1, 0]])
+
+
+def test_training_without_labels_is_an_error_and_writes_nothing(small_dataset, tmp_path):
+    import shutil
+
+    from charm3r.errors import DataFormatError
+    from charm3r.train import load_config, train
+    from test_train import tiny_overrides
+
+    root = tmp_path / "ds"
+    shutil.copytree(small_dataset[0], root)
+    shutil.rmtree(root / "height0" / "training" / "label")
+    cfg = load_config("configs/cpu.yaml", tiny_overrides(root))
+    with pytest.raises(DataFormatError, match=r"has no label folder; training needs labels"):
+        train(cfg, tmp_path / "run", device="cpu", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_evaluating_an_empty_gt_folder_is_an_error(tmp_path, capsys):
+    from charm3r.cli import main
+
+    (tmp_path / "gt").mkdir()
+    (tmp_path / "pred").mkdir()
+    assert main(["evaluate", "--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred")]) == 2
+    assert "the ground-truth folder has no .txt labels" in capsys.readouterr().err
+
+
+# ---- output paths ------------------------------------------------------------------------------
+
+def test_output_paths_are_checked_before_work(small_dataset, tmp_path, capsys):
+    from charm3r.cli import main
+
+    (tmp_path / "a_file").write_text("x")
+    (tmp_path / "a_folder").mkdir()
+    cases = [
+        (["train", "configs/cpu.yaml", "--out", str(tmp_path / "a_file")], "--out", "is a file; expected a folder"),
+        (["evaluate", "--gt", str(tmp_path / "a_folder"), "--pred", str(tmp_path / "a_folder"),
+          "--json", str(tmp_path / "a_folder")], "--json", "is a folder; expected a file name"),
+        (["generate", "--out", str(tmp_path / "a_file" / "ds"), "--train-scenes", "1"], "--out",
+         "is a file, so nothing can be created under it"),
+    ]
+    for argv, name, says in cases:
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"error: {name} " in err and says in err, err
+    assert (tmp_path / "a_file").read_text() == "x" and not any((tmp_path / "a_folder").iterdir())
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root may write anywhere")
+def test_a_read_only_output_folder_is_an_error(tmp_path, capsys):
+    from charm3r.cli import main
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        assert main(["train", "configs/cpu.yaml", "--out", str(ro / "run")]) == 2
+        assert "is not writable" in capsys.readouterr().err
+    finally:
+        ro.chmod(0o755)

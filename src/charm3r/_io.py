@@ -58,3 +58,26 @@ def atomic_save_image(path: str | os.PathLike, image) -> None:
     fmt = "JPEG" if Path(path).suffix.lower() in (".jpg", ".jpeg") else "PNG"
     img.save(buf, format=fmt)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def check_output_path(path, *, kind: str, name: str) -> None:
+    """A :class:`~charm3r.errors.ConfigError` now, before any work, if ``path`` cannot be written as
+    a ``kind`` (``"file"`` or ``"folder"``): a file where a folder is wanted or the reverse, or a
+    place this process may not write. ``name`` is the argument's name for the message."""
+    from .errors import ConfigError
+
+    p = Path(path)
+    if kind == "folder" and p.exists() and not p.is_dir():
+        raise ConfigError(f"{name} {p}: is a file; expected a folder")
+    if kind == "file" and p.is_dir():
+        raise ConfigError(f"{name} {p}: is a folder; expected a file name")
+    if p.exists() and not os.access(p, os.W_OK | (os.X_OK if p.is_dir() else 0)):
+        raise ConfigError(f"{name} {p}: not writable")
+    parent = p.parent if not p.exists() else None
+    while parent is not None and not parent.exists():
+        parent = parent.parent
+    if parent is not None:
+        if not parent.is_dir():
+            raise ConfigError(f"{name} {p}: {parent} is a file, so nothing can be created under it")
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ConfigError(f"{name} {p}: cannot create it, {parent} is not writable")

@@ -93,11 +93,15 @@ def _cmd_predict(args) -> int:
 
     from .study import write_predictions
     from .train import model_from_checkpoint, predict_samples, resolve_device
-    from .train.infer import collect_inputs
+    from .train.infer import collect_inputs, focal_warnings, training_focal_px
+    from .train.loop import load_checkpoint
 
     samples = collect_inputs(args.images, args.calib, args.camera_height)
     dev = resolve_device(args.device)
-    model, cfg = model_from_checkpoint(args.checkpoint, device=dev)
+    ckpt = load_checkpoint(args.checkpoint)
+    model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
+    for line in focal_warnings(samples, cfg.data.input_wh, training_focal_px(ckpt, cfg)):
+        print(line, file=sys.stderr)
     out = Path(args.out)
     n_obj = 0
     it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=cfg.data.input_wh,
@@ -268,12 +272,24 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# each command's output arguments: checked before any work starts
+OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {"json": "file"},
+           "train": {"out": "folder"}, "test": {"out": "folder"}, "predict": {"out": "folder"},
+           "sweep": {"out": "folder"}, "curve": {"out": "file", "plot": "file"},
+           "compare": {"out": "file", "work": "folder"}}
+
+
 def main(argv: list[str] | None = None) -> int:
+    from ._io import check_output_path
+
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "heights", None):
         args.train_heights = args.val_heights = args.heights
     try:
+        for name, kind in OUTPUTS.get(args.command, {}).items():
+            if getattr(args, name, None) is not None:
+                check_output_path(getattr(args, name), kind=kind, name="--" + name)
         return args.func(args)
     except Charm3rError as exc:
         print(f"charm3r {args.command}: error: {exc}", file=sys.stderr)

@@ -47,11 +47,14 @@ def flip_sample(image: np.ndarray, K: np.ndarray, objects: list[Object3D]):
 
 
 def scale_shift_affine(in_wh, out_wh, scale: float = 1.0, shift_frac=(0.0, 0.0)) -> np.ndarray:
-    """2x3 map taking input pixels to output pixels: a centred crop of ``in_wh / scale`` shifted by
-    ``shift_frac`` of the input size, resized to ``out_wh``."""
+    """2x3 map taking input pixels to output pixels, with square pixels kept square: the image
+    fitted inside ``out_wh`` (one scale for both axes, the rest padded), zoomed by ``scale`` about its
+    centre shifted by ``shift_frac`` of the input size. An image of ``out_wh``'s aspect ratio fills
+    the output at ``scale = 1``."""
     W, H = in_wh
     ow, oh = out_wh
-    crop_w, crop_h = W / scale, H / scale
+    fit = min(ow / W, oh / H)
+    crop_w, crop_h = ow / (fit * scale), oh / (fit * scale)
     cx = (W - 1) / 2 + shift_frac[0] * W
     cy = (H - 1) / 2 + shift_frac[1] * H
     sx, sy = ow / crop_w, oh / crop_h

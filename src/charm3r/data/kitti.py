@@ -236,14 +236,27 @@ def calib_from_camera(camera: Camera) -> Calibration:
 
 
 def read_image(path: str | os.PathLike) -> np.ndarray:
-    """Read an image as ``(H, W, 3)`` uint8 RGB."""
-    from PIL import Image, UnidentifiedImageError
+    """Read an image as ``(H, W, 3)`` uint8 RGB: greyscale, palette and RGBA images converted,
+    16-bit greyscale scaled to 8 bits; a floating-point image or a broken file is an error."""
+    from PIL import Image
 
     path = Path(path)
     if not path.is_file():
         raise DataFormatError("image file not found", path=path)
     try:
         with Image.open(path) as im:
+            im.load()
+            if im.mode in ("I;16", "I;16L", "I;16B", "I;16N", "I"):  # 16-bit greyscale PNGs open as these
+                grey = np.asarray(im).astype(np.int64)
+                if grey.min() < 0 or grey.max() > 65535:
+                    raise DataFormatError(f"{im.mode} image with values outside 0..65535; expected 8- or 16-bit",
+                                          path=path)
+                grey = ((grey * 255 + 32767) // 65535).astype(np.uint8)  # 16 bits scaled, not clipped
+                return np.repeat(grey[..., None], 3, axis=2)
+            if im.mode == "F":
+                raise DataFormatError("floating-point image; expected an 8- or 16-bit image", path=path)
             return np.asarray(im.convert("RGB"))
-    except (UnidentifiedImageError, OSError) as exc:
-        raise DataFormatError(f"cannot read image: {exc}", path=path) from None
+    except DataFormatError:
+        raise
+    except Exception as exc:  # PIL raises many kinds for a broken file
+        raise DataFormatError(f"cannot read image: {type(exc).__name__}: {exc}", path=path) from None

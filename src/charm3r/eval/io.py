@@ -21,6 +21,10 @@ def load_label_dirs(gt_dir, pred_dir, *, split_file=None):
         if not d.is_dir():
             raise DataFormatError(f"{name} folder not found", path=d)
     ids = read_image_set(split_file) if split_file else sorted(p.stem for p in gt_dir.glob("*.txt"))
+    if not ids:
+        raise DataFormatError("no frames to evaluate: " + ("the split file lists none" if split_file
+                                                           else "the ground-truth folder has no .txt labels"),
+                              path=split_file or gt_dir)
     gt, pred, missing = [], [], 0
     for fid in ids:
         gt.append(read_label(gt_dir / f"{fid}.txt", with_score=False, known_classes=None))

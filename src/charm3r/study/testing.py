@@ -8,6 +8,8 @@ import torch
 
 from .._io import atomic_write_json, atomic_write_text
 from ..data import MultiHeightDataset
+from ..data.kitti import shift_objects
+from ..errors import DataFormatError
 from ..eval import KittiEvaluator, evaluate
 from ..model.ground import FUSED_DEPTH_MODES
 from ..train import model_from_checkpoint, predict_samples, resolve_device
@@ -52,6 +54,11 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
         ds.frame_ids = list(frame_ids)
     if max_frames is not None:
         ds.frame_ids = ds.frame_ids[:max_frames]
+    if ds.label_dir is None:
+        raise DataFormatError(f"the {split} split at height {dh_inches:+d} has no label folder to test against",
+                              path=ds.image_dir.parent / "label")
+    if len(ds) == 0:
+        raise DataFormatError(f"the {split} split at height {dh_inches:+d} has no frames", path=ds.image_dir)
     gt, pred, pred_reg, pred_ground, ids, heights = [], [], [], [], [], []
     originals = {}
 
@@ -73,9 +80,11 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
         gt.append(sample.objects)
         pred.append(objects)
         heights.append(sample.cam_height_m)
-        if fused:  # each branch's depth alone (for the offline merge: each model's)
-            pred_reg.append(_with_depth(objects, det["z_reg"]))
-            pred_ground.append(_with_depth(objects, det["z_other" if other is not None else "z_ground"]))
+        if fused:  # each branch's depth alone (for the offline merge: each model's), along the camera's rays
+            t = sample.calib.offset_m
+            cam = shift_objects(objects, t)
+            pred_reg.append(shift_objects(_with_depth(cam, det["z_reg"]), -t))
+            pred_ground.append(shift_objects(_with_depth(cam, det["z_other" if other is not None else "z_ground"]), -t))
     if out_dir is not None:
         write_predictions(Path(out_dir) / "data", zip(ids, pred))
     ev = KittiEvaluator(gt, pred)  # the IoUs, computed once for every number below

@@ -66,6 +66,16 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     return [float(np.median(a)) if len(a) else 0.0 for a in per_class], [len(a) for a in per_class]
 
 
+def input_focal_px(sample: Sample, input_wh) -> float:
+    """The focal length (px, rows) of ``sample`` as the network sees it, after the resize to
+    ``input_wh`` (the image header is read, not the pixels)."""
+    from PIL import Image
+
+    with Image.open(sample.image_path) as im:
+        wh = im.size
+    return float(scale_shift_affine(wh, input_wh)[1, 1] * sample.calib.K[1, 1])
+
+
 def training_frames(root, heights, *, split: str = "train", base_height_m: float = 1.511,
                     max_frames: int | None = None, image_set=None) -> list:
     """The frames of ``split`` at each height (inches), as lazily-loading datasets: those listed in
@@ -84,6 +94,11 @@ def training_frames(root, heights, *, split: str = "train", base_height_m: float
             ds.frame_ids = list(ids)
         if max_frames is not None:
             ds.frame_ids = ds.frame_ids[:max_frames]
+        if ds.label_dir is None:
+            raise DataFormatError(f"the {split} split at height {h:+d} has no label folder; training needs labels",
+                                  path=ds.image_dir.parent / "label")
+        if len(ds) == 0:
+            raise DataFormatError(f"the {split} split at height {h:+d} has no frames", path=ds.image_dir)
         out.append(ds)
     return out
 

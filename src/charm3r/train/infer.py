@@ -7,6 +7,8 @@ resize does not change.
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Iterable, Iterator
 
 import numpy as np
@@ -102,15 +104,13 @@ def collect_inputs(images, calib, camera_height_m: float | None = None) -> list[
     """
     from pathlib import Path
 
-    from PIL import Image
-
-    from ..data import read_calib
+    from ..data import read_calib, read_image
     from ..data.datasets import IMAGE_SUFFIXES
-    from ..errors import Charm3rError, DataFormatError
+    from ..errors import Charm3rError, DataFormatError, GeometryError
 
     images, calib = Path(images), Path(calib)
-    if camera_height_m is not None and not camera_height_m > 0:
-        raise Charm3rError(f"--camera-height must be > 0 m, got {camera_height_m}")
+    if camera_height_m is not None and not (math.isfinite(camera_height_m) and camera_height_m > 0):
+        raise Charm3rError(f"--camera-height must be > 0 m and finite, got {camera_height_m}")
     if images.is_dir():
         paths = sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         if not paths:
@@ -133,19 +133,58 @@ def collect_inputs(images, calib, camera_height_m: float | None = None) -> list[
             if camera_height_m is None and c.gd_to_cam is None:
                 raise DataFormatError("calib has no gd_to_cam line to give the camera height; pass "
                                       "--camera-height", path=cpath)
-            camera = c.camera(height_override_m=camera_height_m)
+            try:
+                camera = c.camera(height_override_m=camera_height_m)
+            except GeometryError as exc:
+                raise DataFormatError(f"bad camera: {exc}", path=cpath) from None
             if not camera.cam_height_m > 0:
                 raise DataFormatError(f"camera height must be > 0 m, got {camera.cam_height_m:.4f}", path=cpath)
-            with Image.open(p) as im:
-                im.verify()
+            read_image(p)  # every image decoded before anything is predicted or written
         except DataFormatError as exc:
             problems.append(str(exc))
-            continue
-        except Exception as exc:  # PIL raises many kinds for a broken image
-            problems.append(f"{p}: unreadable image ({type(exc).__name__}: {exc})")
             continue
         samples.append(Sample(frame_id=p.stem, image_path=p, calib=c, camera=camera, objects=[]))
     if problems:
         raise Charm3rError(f"{len(problems)} of {len(paths)} inputs are bad, nothing was predicted:\n  "
                            + "\n  ".join(problems))
     return samples
+
+
+FOCAL_TOLERANCE = 0.2
+
+
+def training_focal_px(ckpt: dict, cfg) -> float | None:
+    """The focal length (px) a checkpoint's network trained at: saved with it since the field
+    existed; for older checkpoints read from the first training frame of its config's data folder
+    when that is here; else None."""
+    if "input_focal_px" in ckpt:
+        return float(ckpt["input_focal_px"])
+    from ..errors import Charm3rError
+    from .data import input_focal_px, training_frames
+
+    try:
+        ds = training_frames(cfg.data.root, cfg.data.train_heights[:1], split=cfg.data.split,
+                             base_height_m=cfg.data.base_height_m, max_frames=1)[0]
+        return input_focal_px(ds[0], cfg.data.input_wh)
+    except (Charm3rError, OSError):
+        return None
+
+
+def focal_warnings(samples, input_wh, train_focal_px: float | None, *, tolerance: float = FOCAL_TOLERANCE) -> list[str]:
+    """One line per focal length (after the resize to ``input_wh``) that differs from the training
+    one by more than ``tolerance``: the network reads depth from apparent size, so its depths are
+    off by about the same factor there."""
+    from .data import input_focal_px
+
+    if not train_focal_px:
+        return []
+    seen: dict[float, list[str]] = {}
+    for s in samples:
+        f = round(input_focal_px(s, input_wh), 1)
+        if abs(f / train_focal_px - 1) > tolerance:
+            seen.setdefault(f, []).append(s.frame_id)
+    return [f"warning: {len(ids)} image(s) ({', '.join(ids[:3])}{', ...' if len(ids) > 3 else ''}) reach the "
+            f"network at a focal length of {f:g} px after the resize to {input_wh[0]}x{input_wh[1]}; it trained "
+            f"at {train_focal_px:.1f} px ({(f / train_focal_px - 1) * 100:+.0f}%), so expect its depths to be off "
+            "by about that factor. Resize or crop the images (and their calib) towards the training focal length."
+            for f, ids in seen.items()]

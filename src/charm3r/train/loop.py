@@ -13,6 +13,7 @@ import csv
 import io
 import math
 import os
+import statistics
 import sys
 import time
 from dataclasses import dataclass
@@ -25,7 +26,7 @@ from ..data.targets import TARGET_CLASSES
 from ..errors import ConfigError, NonFiniteError
 from ..model import Detector
 from .config import Config, config_from_dict
-from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, run_frames
+from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, input_focal_px, run_frames
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_options, loss_terms
 
 CHECKPOINT_VERSION = 1
@@ -177,6 +178,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         diff = config_differences(ckpt["config"], cfg, source=str(last))
         if diff:
             raise ConfigError(f"{last}: the run was started with another config (differs in {', '.join(diff)})")
+    frames = run_frames(cfg)  # bad data stops the run before anything is written
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
         atomic_write_text(out / "config.yaml", cfg.to_yaml())
@@ -192,10 +194,11 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
                                        rule=cfg.loss.htl_rule)
                if cfg.loss.htl else ConstantWeights())
 
-    frames = run_frames(cfg)
     dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
                        seed=cfg.train.seed)
     steps_per_epoch = EpochSampler.steps_per_epoch(len(dataset), cfg.optim.batch_size)
+    # the focal length the network learns at (predict warns on images far from it)
+    meta = {"input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames)}
     if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
         prior, counts_ = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
         with torch.no_grad():
@@ -224,7 +227,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     def checkpoint(done_epoch: int, done_steps: int):
         if not dist.main:
             return
-        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg_dict, "model": model.state_dict(),
+        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta, "model": model.state_dict(),
                      "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
                      "task_weights": weights.state_dict(), "epoch": done_epoch, "step_in_epoch": done_steps,
                      "loss_sums": sums, "loss_count": counts})
@@ -282,7 +285,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
             log_rows.append(row)
             bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
         if dist.main and cfg.train.snapshot_every_steps and step % cfg.train.snapshot_every_steps == 0:
-            _save(out / "snapshots" / f"step{step:07d}.pt", {"version": CHECKPOINT_VERSION, "config": cfg_dict,
+            _save(out / "snapshots" / f"step{step:07d}.pt", {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta,
                                                             "model": model.state_dict(), "epoch": epoch, "step": step})
         if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
                 and step_in_epoch < steps_per_epoch:
@@ -301,7 +304,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
         for buf in model.buffers():
             torch.distributed.broadcast(buf, 0)
     if epoch >= cfg.optim.epochs and dist.main:
-        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg_dict, "model": model.state_dict(),
+        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta, "model": model.state_dict(),
                       "epoch": epoch})
     if on_end is not None:
         on_end(model)
