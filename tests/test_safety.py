@@ -2,6 +2,7 @@
 output, numbers and data checked, KITTI frames handled as the labels mean them."""
 
 import os
+from pathlib import Path
 
 import pytest
 import torch
@@ -401,3 +402,56 @@ def test_a_read_only_output_folder_is_an_error(tmp_path, capsys):
         assert "is not writable" in capsys.readouterr().err
     finally:
         ro.chmod(0o755)
+
+
+def test_a_study_config_path_is_relative_to_the_study_file(tmp_path, monkeypatch):
+    from charm3r.study.sweep import Study
+
+    (tmp_path / "studies").mkdir()
+    (tmp_path / "cpu.yaml").write_text("optim:\n  epochs: 2\n")
+    study = tmp_path / "studies" / "s.yaml"
+    study.write_text("data: data/x\nconfig: ../cpu.yaml\nmethods: [source]\n")
+    elsewhere = tmp_path / "w" / "sub"
+    elsewhere.mkdir(parents=True)
+    (tmp_path / "w" / "cpu.yaml").write_text("unrelated: true\n")  # ../cpu.yaml from the working directory
+    monkeypatch.chdir(elsewhere)
+    assert Path(Study.load(study).config).resolve() == (tmp_path / "cpu.yaml").resolve()
+    study.write_text("data: data/x\nconfig: ../nope.yaml\nmethods: [source]\n")
+    with pytest.raises(ConfigError, match=r"s\.yaml: config \.\./nope\.yaml not found"):
+        Study.load(study)
+
+
+@pytest.mark.parametrize("what", ["truncated", "foreign"])
+def test_a_truncated_or_foreign_checkpoint_is_an_error(small_dataset, tmp_path, what):
+    from charm3r.train.loop import model_from_checkpoint
+
+    _tiny_checkpoint(small_dataset[0], tmp_path / "ok.pt")
+    data = (tmp_path / "ok.pt").read_bytes()
+    (tmp_path / "bad.pt").write_bytes(data[: len(data) // 2] if what == "truncated" else b"PK\x03\x04 not a model")
+    with pytest.raises(ConfigError, match=r"bad\.pt: not a charm3r checkpoint"):
+        model_from_checkpoint(tmp_path / "bad.pt")
+
+
+@pytest.mark.parametrize("p2, says", [
+    ("1e-30 0 600 0 0 1e-30 180 0 0 0 1 0", "are not a camera's"),
+    ("700 0 600 0 0 300 180 0 0 0 1 0", "nearly square pixels"),
+    ("700 0 600 0 0 nan 180 0 0 0 1 0", "NaN or inf in P2"),
+    ("-700 0 600 0 0 700 180 0 0 0 1 0", "non-positive focal length"),
+])
+def test_an_implausible_calib_is_refused(tmp_path, p2, says):
+    from charm3r.data import read_calib
+    from charm3r.errors import DataFormatError
+
+    (tmp_path / "c.txt").write_text(f"P2: {p2}\n")
+    with pytest.raises(DataFormatError, match=r"c\.txt.*" + says):
+        read_calib(tmp_path / "c.txt")
+
+
+@pytest.mark.parametrize("h", ["nan", "-inf"])
+def test_camera_height_nan_is_named(small_dataset, h):
+    from charm3r.errors import Charm3rError
+    from charm3r.train.infer import collect_inputs
+
+    d = small_dataset[0] / "height0" / "validation"
+    with pytest.raises(Charm3rError, match=r"--camera-height must be > 0 m and finite"):
+        collect_inputs(d / "image", d / "calib", float(h))

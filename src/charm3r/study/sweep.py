@@ -106,8 +106,10 @@ class Study:
             if bad_keys:
                 raise ConfigError(f"{path}: generate: unknown key {bad_keys[0]!r} (known: {', '.join(sorted(fields))})")
         config = Path(doc["config"])
-        if not config.is_absolute() and not config.is_file():
+        if not config.is_absolute():  # relative to the study file, wherever the command runs
             config = path.parent / config
+        if not config.is_file():
+            raise ConfigError(f"{path}: config {doc['config']} not found (read as {config}, relative to the study file)")
         return cls(data=str(doc["data"]), config=str(config), methods=methods,
                    seeds=tuple(int(s) for s in doc.get("seeds", [0])),
                    test_heights=tuple(heights) if heights != "all" else "all",
