@@ -455,3 +455,34 @@ def test_camera_height_nan_is_named(small_dataset, h):
     d = small_dataset[0] / "height0" / "validation"
     with pytest.raises(Charm3rError, match=r"--camera-height must be > 0 m and finite"):
         collect_inputs(d / "image", d / "calib", float(h))
+
+
+def test_an_empty_training_split_is_an_error(small_dataset, tmp_path):
+    import shutil
+
+    from charm3r.errors import DataFormatError
+    from charm3r.train import load_config, train
+    from test_train import tiny_overrides
+
+    root = tmp_path / "ds"
+    shutil.copytree(small_dataset[0], root)
+    (root / "ImageSets" / "train.txt").write_text("")
+    cfg = load_config("configs/cpu.yaml", tiny_overrides(root))
+    with pytest.raises(DataFormatError, match=r"the train split at height \+0 has no frames"):
+        train(cfg, tmp_path / "run", device="cpu", progress=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_testing_a_split_without_labels_is_an_error(small_dataset, tmp_path, capsys):
+    import shutil
+
+    from charm3r.cli import main
+
+    root = tmp_path / "ds"
+    shutil.copytree(small_dataset[0], root)
+    shutil.rmtree(root / "height0" / "validation" / "label")
+    _tiny_checkpoint(small_dataset[0], tmp_path / "m.pt")
+    assert main(["test", str(tmp_path / "m.pt"), "--data", str(root), "--height", "0", "--out", str(tmp_path / "T"),
+                 "--quiet"]) == 2
+    assert "has no label folder to test against" in capsys.readouterr().err
+    assert not (tmp_path / "T").exists()

@@ -159,7 +159,7 @@ def _cmd_sweep(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="charm3r", description=__doc__)
+    p = argparse.ArgumentParser(prog="charm3r", description="charm3r: monocular 3D detection that stays accurate when the camera height changes (CHARM3R, ICCV 2025). Each command below has its own --help.")
     sub = p.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="render the multi-height dataset")
