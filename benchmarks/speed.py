@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/speed.py [--data data/demo] [--device cpu|cuda] [--steps 20] [--no-amp] [--no-ses]
 
 Prints: the data loader's images/s (augmentation + targets, ``train.workers`` processes, no model),
-the training step's images/s (forward + backward + Adam on pre-loaded batches), both together, and
+the training step's images/s (``charm3r.train.loop.run_step``, the loop's own step: forward, loss,
+non-finite checks, backward, Adam, on pre-loaded batches), both together, and
 inference images/s (batch 8) and latency (batch 1) for Source (``regress``) and CHARM3R, with the
 latency CHARM3R adds, and the same training and inference figures with the backbone's SES version
 (DEVIANT), with its cost relative to the plain backbone. Renders 16 frames to a temporary folder when --data does not exist.
@@ -40,10 +41,11 @@ def sync(dev):
 
 def main() -> int:
     from charm3r.model import Detector
+    from charm3r.model.backbone import SES_SUFFIX
     from charm3r.train import load_config, resolve_device
     from charm3r.train.data import EpochSampler, TrainSet, training_frames
-    from charm3r.train.loop import autocast_dtype, build_optimizer
-    from charm3r.train.objective import TERMS, gather_rois, loss_options, loss_terms
+    from charm3r.train.loop import autocast_dtype, build_optimizer, run_step
+    from charm3r.train.objective import ConstantWeights
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", default="data/demo")
@@ -93,33 +95,29 @@ def main() -> int:
     amp_dtype = autocast_dtype(dev) if cfg.train.amp and not args.no_amp else None
     print(f"training steps in {'float32' if amp_dtype is None else str(amp_dtype).split('.')[-1] + ' (backbone, neck)'}")
 
-    def train_step(model, opt, b):
-        b = {k: v.to(dev) for k, v in b.items()}
-        boxes, cls, _, cells = gather_rois(b, cfg.train.rois)
-        with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out = model(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
-        terms = loss_terms(out, b, **loss_options(cfg.loss, model.config.depth_mode))
-        loss = sum(terms[k] for k in TERMS)
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
+    def train_step(model, opt, scaler, run_cfg, b):
+        # the training loop's own step; every task weighted 1, as once HTL's window has passed
+        run_step(model, model, {k: v.to(dev) for k, v in b.items()}, opt, scaler, ConstantWeights(), run_cfg,
+                 lr=cfg.optim.lr, amp_dtype=amp_dtype)
 
     results = {}
-    ses = cfg.model.backbone if cfg.model.backbone.endswith("_ses") else cfg.model.backbone + "_ses"
+    ses = cfg.model.backbone if cfg.model.backbone.endswith(SES_SUFFIX) else cfg.model.backbone + SES_SUFFIX
     variants = {"regress": ("regress", cfg.model.backbone), "charm3r": ("charm3r", cfg.model.backbone),
                 "DEVIANT": ("regress", ses), "DEVIANT+CHARM3R": ("charm3r", ses)}
     for name, (mode, backbone) in variants.items():
         if name.startswith("DEVIANT") and args.no_ses:
             continue
         torch.manual_seed(0)
-        model = Detector(config=dataclasses.replace(cfg.model, depth_mode=mode, backbone=backbone)).to(dev).train()
+        run_cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, depth_mode=mode, backbone=backbone))
+        model = Detector(config=run_cfg.model).to(dev).train()
         opt = build_optimizer(model, cfg)
+        scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
         for b in batches[:2]:
-            train_step(model, opt, b)  # warm-up
+            train_step(model, opt, scaler, run_cfg, b)  # warm-up
         sync(dev)
         t = time.perf_counter()
         for i in range(args.steps):
-            train_step(model, opt, batches[i % len(batches)])
+            train_step(model, opt, scaler, run_cfg, batches[i % len(batches)])
         sync(dev)
         step_ips = args.steps * bs / (time.perf_counter() - t)
         model.eval()

@@ -156,6 +156,178 @@ def _log_rows(path: Path, keep_until_step: int) -> list[dict]:
         return [r for r in csv.DictReader(f) if int(r["step"]) <= keep_until_step]
 
 
+def run_step(net, model: Detector, batch: dict, optimizer, scaler, weights, cfg: Config, *, lr: float,
+             amp_dtype=None, check_loss: bool = True) -> tuple[torch.Tensor, dict]:
+    """One optimiser step on a batch already on the device, as detectron2's ``SimpleTrainer.run_step``:
+    the ROIs, the forward pass (``net``: ``model`` or its DDP wrapper), the weighted loss, backward,
+    the optional gradient clipping and the step. Returns the loss and the per-task terms.
+
+    Nothing non-finite reaches the weights: NaN or inf ROI boxes, loss (checked before ``backward``
+    when ``check_loss``; under DDP every rank stops at the gradients instead) or gradients (unless
+    float16's ``GradScaler``, which skips such steps by design, is on) raise :class:`NonFiniteError`
+    with ``what`` and ``terms`` attributes, before the optimiser step."""
+    for g in optimizer.param_groups:
+        g["lr"] = lr
+    boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
+    try:
+        with torch.autocast(device_type=batch["image"].device.type, dtype=amp_dtype, enabled=amp_dtype is not None):
+            out = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+    except NonFiniteError as exc:
+        raise _non_finite(f"forward pass ({exc})", None) from None
+    terms = loss_terms(out, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
+    loss = sum(weights.weights[k] * terms[k] for k in TERMS)
+    if check_loss and not torch.isfinite(loss):
+        raise _non_finite("loss", terms)
+    optimizer.zero_grad(set_to_none=True)
+    scaler.scale(loss).backward()
+    if cfg.optim.grad_clip_norm:
+        scaler.unscale_(optimizer)
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+    if not scaler.is_enabled() and not _gradients_finite(model):
+        raise _non_finite("gradient", terms)
+    scaler.step(optimizer)
+    scaler.update()
+    return loss, terms
+
+
+def _non_finite(what: str, terms) -> NonFiniteError:
+    exc = NonFiniteError(f"non-finite {what}")
+    exc.what, exc.terms = what, terms
+    return exc
+
+
+class _Run:
+    """The state of one training run in one process: model, optimiser, data, progress counters,
+    and the files of its run folder (checkpoints, log, snapshots)."""
+
+    def __init__(self, cfg: Config, out: Path, dist: Dist, dev, *, resume: bool, progress: bool):
+        self.cfg, self.out, self.dist, self.dev = cfg, out, dist, dev
+        self.last, self.final, self.log_path = out / "last.pt", out / "model.pt", out / "log.csv"
+        ckpt = self._resumable(resume)
+        frames = run_frames(cfg)  # bad data stops the run before anything is written
+        if dist.main:
+            out.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(out / "config.yaml", cfg.to_yaml())
+        torch.manual_seed(cfg.train.seed)
+        self.model = Detector(config=cfg.model).to(dev)
+        if dist.world > 1 and dev.type == "cuda":  # batch statistics over all GPUs (no CPU kernel for this)
+            self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+        self.optimizer = build_optimizer(self.model, cfg)
+        self.amp_dtype = autocast_dtype(dev) if cfg.train.amp else None
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
+        self.weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window,
+                                                rule=cfg.loss.htl_rule) if cfg.loss.htl else ConstantWeights())
+        self.dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
+                                seed=cfg.train.seed)
+        self.steps_per_epoch = EpochSampler.steps_per_epoch(len(self.dataset), cfg.optim.batch_size)
+        # the focal length the network learns at (predict warns on images far from it)
+        self.meta = {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(),
+                     "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames)}
+        if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
+            self._alpha_from_labels(frames, progress)
+        self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
+        if ckpt is not None:
+            self._load(ckpt)
+        self.step = self.epoch * self.steps_per_epoch + self.step_in_epoch
+        self.log_rows = _log_rows(self.log_path, self.step) if dist.main else []
+        self.net = self.model
+        if dist.world > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[dev.index] if dev.type == "cuda" else None)
+
+    def _resumable(self, resume: bool):
+        if not self.last.exists():
+            return None
+        if not resume:
+            raise ConfigError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
+        ckpt = load_checkpoint(self.last)
+        diff = config_differences(ckpt["config"], self.cfg, source=str(self.last))
+        if diff:
+            raise ConfigError(f"{self.last}: the run was started with another config (differs in {', '.join(diff)})")
+        return ckpt
+
+    def _alpha_from_labels(self, frames, progress: bool) -> None:
+        cfg = self.cfg
+        prior, counts = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
+        with torch.no_grad():
+            self.model.alpha_prior.copy_(torch.tensor(prior))
+        if progress and self.dist.main:
+            print("alpha starts at the training labels' medians: "
+                  + ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts)),
+                  file=sys.stderr)
+
+    def _load(self, ckpt: dict) -> None:
+        self.model.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.scaler.load_state_dict(ckpt["scaler"])
+        self.weights.load_state_dict(ckpt["task_weights"])
+        self.epoch, self.step_in_epoch = ckpt["epoch"], ckpt["step_in_epoch"]
+        self.sums, self.counts = dict(ckpt["loss_sums"]), ckpt["loss_count"]
+
+    def loader(self, end_epoch: int):
+        """One loader over every remaining epoch, so its worker processes start once."""
+        cfg, dist = self.cfg, self.dist
+        sampler = RunSampler(len(self.dataset), batch_size=cfg.optim.batch_size, seed=cfg.train.seed,
+                             first_epoch=self.epoch, end_epoch=end_epoch, rank=dist.rank, world=dist.world,
+                             start_step=self.step_in_epoch)
+        loader = torch.utils.data.DataLoader(self.dataset, batch_size=cfg.optim.batch_size // dist.world,
+                                             sampler=sampler, num_workers=cfg.train.workers,
+                                             pin_memory=self.dev.type == "cuda", drop_last=False)
+        return loader if self.epoch < end_epoch else []
+
+    def checkpoint(self) -> None:
+        if not self.dist.main:
+            return
+        _save(self.last, {**self.meta, "model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                          "scaler": self.scaler.state_dict(), "task_weights": self.weights.state_dict(),
+                          "epoch": self.epoch, "step_in_epoch": self.step_in_epoch,
+                          "loss_sums": self.sums, "loss_count": self.counts})
+        _write_log(self.log_path, self.log_rows)
+
+    def diverged(self, exc: NonFiniteError) -> NonFiniteError:
+        kept = f"{self.last} keeps the last checkpoint" if self.last.is_file() else "no checkpoint was written yet"
+        terms = exc.terms
+        shown = f" (loss terms: {', '.join(f'{k} {float(v):.4g}' for k, v in terms.items())})" if terms else ""
+        return NonFiniteError(
+            f"training stopped at step {self.step} (epoch {self.epoch}): a non-finite {exc.what}, before the "
+            f"optimiser step, so no weight changed{shown}; {kept}. Lower optim.lr or set optim.grad_clip_norm.")
+
+    def after_step(self, loss, terms: dict, lr: float, rate: float) -> bool:
+        """Counters, log row, snapshot and checkpoints of a finished step; True at an epoch's end."""
+        cfg = self.cfg
+        for k in TERMS:
+            self.sums[k] += float(terms[k].detach())
+        self.counts += 1
+        self.step += 1
+        self.step_in_epoch += 1
+        epoch_done = self.step_in_epoch == self.steps_per_epoch
+        if self.dist.main and (self.step % cfg.train.log_every_steps == 0 or epoch_done):
+            self.log_rows.append({"epoch": self.epoch, "step": self.step, "lr": f"{lr:.6g}",
+                                  "loss": f"{float(loss.detach()):.5f}",
+                                  **{k: f"{float(terms[k].detach()):.5f}" for k in TERMS},
+                                  **{f"w_{k}": f"{self.weights.weights[k]:.4f}" for k in TERMS},
+                                  "images_per_s": f"{rate:.2f}"})
+        if self.dist.main and cfg.train.snapshot_every_steps and self.step % cfg.train.snapshot_every_steps == 0:
+            _save(self.out / "snapshots" / f"step{self.step:07d}.pt",
+                  {**self.meta, "model": self.model.state_dict(), "epoch": self.epoch, "step": self.step})
+        if cfg.train.checkpoint_every_steps and self.step % cfg.train.checkpoint_every_steps == 0 and not epoch_done:
+            self.checkpoint()
+        if epoch_done:
+            self.weights.end_epoch(self.epoch, _epoch_means(self.sums, self.counts, self.dist, self.dev))
+            self.epoch, self.step_in_epoch, self.sums, self.counts = self.epoch + 1, 0, {k: 0.0 for k in TERMS}, 0
+            self.checkpoint()
+        return epoch_done
+
+    def finish(self) -> None:
+        if self.dist.world > 1:
+            # DDP keeps parameters equal; BatchNorm running statistics are rank 0's from the next forward
+            # on, so hand them over now and every process ends with the weights that are saved
+            for buf in self.model.buffers():
+                torch.distributed.broadcast(buf, 0)
+        if self.epoch >= self.cfg.optim.epochs and self.dist.main:
+            _save(self.final, {**self.meta, "model": self.model.state_dict(), "epoch": self.epoch})
+
+
 def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", progress: bool = True,
           on_step=None, on_end=None, max_epochs: int | None = None) -> Path:
     """Train ``cfg`` into ``out_dir``; returns the path of ``model.pt``.
@@ -166,164 +338,43 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     """
     from tqdm import tqdm
 
-    out = Path(out_dir)
     dist, dev = init_distributed(device)
-    last = out / "last.pt"
-    final = out / "model.pt"
-    ckpt, cfg_dict = None, cfg.to_dict()
-    if last.exists():
-        if not resume:
-            raise ConfigError(f"{out} already holds a run; pass --resume to continue it or choose another --out")
-        ckpt = load_checkpoint(last)
-        diff = config_differences(ckpt["config"], cfg, source=str(last))
-        if diff:
-            raise ConfigError(f"{last}: the run was started with another config (differs in {', '.join(diff)})")
-    frames = run_frames(cfg)  # bad data stops the run before anything is written
-    if dist.main:
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "config.yaml", cfg.to_yaml())
-
-    torch.manual_seed(cfg.train.seed)
-    model = Detector(config=cfg.model).to(dev)
-    if dist.world > 1 and dev.type == "cuda":  # batch statistics over all GPUs (no CPU kernel for this)
-        model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(model)
-    optimizer = build_optimizer(model, cfg)
-    amp_dtype = autocast_dtype(dev) if cfg.train.amp else None
-    scaler = torch.amp.GradScaler("cuda", enabled=amp_dtype == torch.float16)
-    weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window,
-                                       rule=cfg.loss.htl_rule)
-               if cfg.loss.htl else ConstantWeights())
-
-    dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
-                       seed=cfg.train.seed)
-    steps_per_epoch = EpochSampler.steps_per_epoch(len(dataset), cfg.optim.batch_size)
-    # the focal length the network learns at (predict warns on images far from it)
-    meta = {"input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames)}
-    if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
-        prior, counts_ = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
-        with torch.no_grad():
-            model.alpha_prior.copy_(torch.tensor(prior))
-        if progress and dist.main:
-            print("alpha starts at the training labels' medians: "
-                  + ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts_)),
-                  file=sys.stderr)
-
-    epoch, step_in_epoch, sums, counts = 0, 0, {k: 0.0 for k in TERMS}, 0
-    if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        scaler.load_state_dict(ckpt["scaler"])
-        weights.load_state_dict(ckpt["task_weights"])
-        epoch, step_in_epoch = ckpt["epoch"], ckpt["step_in_epoch"]
-        sums, counts = dict(ckpt["loss_sums"]), ckpt["loss_count"]
-    step = epoch * steps_per_epoch + step_in_epoch
-    log_path = out / "log.csv"
-    log_rows = _log_rows(log_path, step) if dist.main else []
-
-    net = model
-    if dist.world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[dev.index] if dev.type == "cuda" else None)
-
-    def checkpoint(done_epoch: int, done_steps: int):
-        if not dist.main:
-            return
-        _save(last, {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta, "model": model.state_dict(),
-                     "optimizer": optimizer.state_dict(), "scaler": scaler.state_dict(),
-                     "task_weights": weights.state_dict(), "epoch": done_epoch, "step_in_epoch": done_steps,
-                     "loss_sums": sums, "loss_count": counts})
-        _write_log(log_path, log_rows)
-
+    run = _Run(cfg, Path(out_dir), dist, dev, resume=resume, progress=progress)
     end_epoch = cfg.optim.epochs if max_epochs is None else min(cfg.optim.epochs, max_epochs)
-    total = cfg.optim.epochs * steps_per_epoch
-    bar = tqdm(total=total, initial=step, desc="train", unit="step", disable=not (progress and dist.main),
-               dynamic_ncols=True)
-    # one loader over every remaining epoch, so its worker processes start once
-    sampler = RunSampler(len(dataset), batch_size=cfg.optim.batch_size, seed=cfg.train.seed, first_epoch=epoch,
-                         end_epoch=end_epoch, rank=dist.rank, world=dist.world, start_step=step_in_epoch)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=cfg.optim.batch_size // dist.world, sampler=sampler,
-                                         num_workers=cfg.train.workers, pin_memory=dev.type == "cuda",
-                                         drop_last=False)
-    net.train()
+    bar = tqdm(total=cfg.optim.epochs * run.steps_per_epoch, initial=run.step, desc="train", unit="step",
+               disable=not (progress and dist.main), dynamic_ncols=True)
+    run.net.train()
     t0, seen = time.perf_counter(), 0
-    for batch in (loader if epoch < end_epoch else []):
+    for batch in run.loader(end_epoch):
         batch = {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
-        lr = learning_rate(cfg, step, steps_per_epoch)
-        for g in optimizer.param_groups:
-            g["lr"] = lr
-        boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
+        lr = learning_rate(cfg, run.step, run.steps_per_epoch)
         try:
-            with torch.autocast(device_type=dev.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-                out_ = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+            loss, terms = run_step(run.net, run.model, batch, run.optimizer, run.scaler, run.weights, cfg, lr=lr,
+                                   amp_dtype=run.amp_dtype, check_loss=dist.world == 1)
         except NonFiniteError as exc:
-            raise _diverged(f"forward pass ({exc})", None, epoch, step, last) from None
-        terms = loss_terms(out_, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
-        loss = sum(weights.weights[k] * terms[k] for k in TERMS)
-        if dist.world == 1 and not torch.isfinite(loss):  # with DDP every rank stops at the gradients
-            raise _diverged("loss", terms, epoch, step, last)
-        optimizer.zero_grad(set_to_none=True)
-        scaler.scale(loss).backward()
-        if cfg.optim.grad_clip_norm:
-            scaler.unscale_(optimizer)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
-        # float16's GradScaler skips a step with inf gradients by design; anywhere else they are fatal
-        if not scaler.is_enabled() and not _gradients_finite(model):
-            raise _diverged("gradient", terms, epoch, step, last)
-        scaler.step(optimizer)
-        scaler.update()
-        for k in TERMS:
-            sums[k] += float(terms[k].detach())
-        counts += 1
-        step += 1
-        step_in_epoch += 1
+            raise run.diverged(exc) from None
         seen += batch["image"].shape[0] * dist.world
-        bar.update(1)
-        if dist.main and (step % cfg.train.log_every_steps == 0 or step_in_epoch == steps_per_epoch):
-            rate = seen / max(time.perf_counter() - t0, 1e-9)
-            row = {"epoch": epoch, "step": step, "lr": f"{lr:.6g}", "loss": f"{float(loss.detach()):.5f}",
-                   **{k: f"{float(terms[k].detach()):.5f}" for k in TERMS},
-                   **{f"w_{k}": f"{weights.weights[k]:.4f}" for k in TERMS}, "images_per_s": f"{rate:.2f}"}
-            log_rows.append(row)
-            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}", epoch=epoch)
-        if dist.main and cfg.train.snapshot_every_steps and step % cfg.train.snapshot_every_steps == 0:
-            _save(out / "snapshots" / f"step{step:07d}.pt", {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta,
-                                                            "model": model.state_dict(), "epoch": epoch, "step": step})
-        if cfg.train.checkpoint_every_steps and step % cfg.train.checkpoint_every_steps == 0 \
-                and step_in_epoch < steps_per_epoch:
-            checkpoint(epoch, step_in_epoch)
-        if step_in_epoch == steps_per_epoch:
-            weights.end_epoch(epoch, _epoch_means(sums, counts, dist, dev))
-            epoch, step_in_epoch, sums, counts = epoch + 1, 0, {k: 0.0 for k in TERMS}, 0
-            checkpoint(epoch, 0)
+        epoch = run.epoch
+        if run.after_step(loss, terms, lr, seen / max(time.perf_counter() - t0, 1e-9)):
             t0, seen = time.perf_counter(), 0
+        bar.update(1)
+        if dist.main and run.log_rows and run.log_rows[-1]["step"] == run.step:
+            bar.set_postfix(loss=f"{float(loss.detach()):.3f}", depth=f"{float(terms['depth'].detach()):.3f}",
+                            epoch=epoch)
         if on_step is not None:
-            on_step(step)
+            on_step(run.step)
     bar.close()
-    if dist.world > 1:
-        # DDP keeps parameters equal; BatchNorm running statistics are rank 0's from the next forward
-        # on, so hand them over now and every process ends with the weights that are saved
-        for buf in model.buffers():
-            torch.distributed.broadcast(buf, 0)
-    if epoch >= cfg.optim.epochs and dist.main:
-        _save(final, {"version": CHECKPOINT_VERSION, "config": cfg_dict, **meta, "model": model.state_dict(),
-                      "epoch": epoch})
+    run.finish()
     if on_end is not None:
-        on_end(model)
+        on_end(run.model)
     if dist.world > 1:
         torch.distributed.barrier()
-    return final
+    return run.final
 
 
 def _gradients_finite(model: torch.nn.Module) -> bool:
     grads = [p.grad for p in model.parameters() if p.grad is not None]
     return not grads or bool(torch.isfinite(torch.stack([torch.linalg.vector_norm(g.float()) for g in grads])).all())
-
-
-def _diverged(what: str, terms: dict, epoch: int, step: int, last: Path) -> NonFiniteError:
-    kept = f"{last} keeps the last checkpoint" if last.is_file() else "no checkpoint was written yet"
-    shown = f" (loss terms: {', '.join(f'{k} {float(v):.4g}' for k, v in terms.items())})" if terms else ""
-    return NonFiniteError(
-        f"training stopped at step {step} (epoch {epoch}): a non-finite {what}, before the optimiser step, "
-        f"so no weight changed{shown}; {kept}. Lower optim.lr or set optim.grad_clip_norm.")
 
 
 def _epoch_means(sums: dict, count: int, dist: Dist, dev) -> dict:
