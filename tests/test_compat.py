@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from charm3r.data import MultiHeightDataset
-from charm3r.train.infer import predict_samples
+from charm3r.engine import predict_samples
 from charm3r.train.loop import model_from_checkpoint
 
 COMPAT = Path(__file__).parent / "data" / "compat"

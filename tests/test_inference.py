@@ -11,7 +11,7 @@ from charm3r.cli import main
 from charm3r.data import MultiHeightDataset, Object3D, read_label
 from charm3r.geometry import box3d_center, project_points
 from charm3r.model.decode import decode_heading, decode_peaks
-from charm3r.train import detections_to_objects
+from charm3r.engine import detections_to_objects
 from charm3r.train.data import resize_to_input
 
 from test_train import REPO, tiny_overrides
@@ -168,3 +168,24 @@ def test_offline_merge_with_itself_changes_nothing(small_dataset, checkpoint, tm
     evaluate_checkpoint(checkpoint, root, 0, tmp_path / "b", device="cpu", progress=False, merge_with=checkpoint)
     files = sorted((tmp_path / "a" / "data").iterdir())
     assert files and all(f.read_text() == (tmp_path / "b" / "data" / f.name).read_text() for f in files)
+
+
+def test_test_and_predict_do_not_import_the_study(small_dataset, checkpoint, tmp_path):
+    """``charm3r test`` and ``predict`` run on the engine alone (nothing of charm3r.study is loaded)."""
+    import subprocess
+    import sys
+
+    root = small_dataset[0]
+    d = root / "height0" / "validation"
+    code = (
+        "import sys\n"
+        "from charm3r.cli import main\n"
+        f"assert main(['test', {str(checkpoint)!r}, '--data', {str(root)!r}, '--height', '0', '--out', "
+        f"{str(tmp_path / 'T')!r}, '--quiet']) == 0\n"
+        f"assert main(['predict', {str(checkpoint)!r}, '--images', {str(d / 'image')!r}, '--calib', "
+        f"{str(d / 'calib')!r}, '--out', {str(tmp_path / 'P')!r}, '--quiet']) == 0\n"
+        "study = sorted(m for m in sys.modules if m.startswith('charm3r.study'))\n"
+        "assert not study, study\n"
+        "assert 'charm3r.engine' in sys.modules\n")
+    subprocess.run([sys.executable, "-c", code], check=True)
+    assert (tmp_path / "T" / "metrics.json").is_file() and any((tmp_path / "P" / "data").iterdir())

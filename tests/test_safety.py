@@ -224,7 +224,7 @@ def test_predict_writes_the_label_frame(tmp_path):
 
     from charm3r.data import KittiDataset
     from charm3r.model import Detector, DetectorConfig
-    from charm3r.train.infer import predict_samples
+    from charm3r.engine import predict_samples
 
     _kitti_frame(tmp_path / "with")
     _kitti_frame(tmp_path / "without", offset=False)
@@ -272,11 +272,11 @@ def test_a_floating_point_image_is_refused(tmp_path):
 
 def test_camera_height_inf_is_named(small_dataset):
     from charm3r.errors import Charm3rError
-    from charm3r.train.infer import collect_inputs
+    from charm3r.data import ImageFolder
 
     d = small_dataset[0] / "height0" / "validation"
     with pytest.raises(Charm3rError, match=r"--camera-height must be > 0 m and finite, got inf"):
-        collect_inputs(d / "image", d / "calib", float("inf"))
+        ImageFolder(d / "image", d / "calib", float("inf"))
 
 
 def _corrupt_png(src, dst):
@@ -450,11 +450,11 @@ def test_an_implausible_calib_is_refused(tmp_path, p2, says):
 @pytest.mark.parametrize("h", ["nan", "-inf"])
 def test_camera_height_nan_is_named(small_dataset, h):
     from charm3r.errors import Charm3rError
-    from charm3r.train.infer import collect_inputs
+    from charm3r.data import ImageFolder
 
     d = small_dataset[0] / "height0" / "validation"
     with pytest.raises(Charm3rError, match=r"--camera-height must be > 0 m and finite"):
-        collect_inputs(d / "image", d / "calib", float(h))
+        ImageFolder(d / "image", d / "calib", float(h))
 
 
 def test_an_empty_training_split_is_an_error(small_dataset, tmp_path):

@@ -76,12 +76,23 @@ def _cmd_train(args) -> int:
 
 
 def _cmd_test(args) -> int:
+    from .data import MultiHeightDataset
+    from .engine import run_test
     from .eval import format_table
-    from .study import evaluate_checkpoint
+    from .model.ground import FUSED_DEPTH_MODES
+    from .train import model_from_checkpoint, resolve_device
 
     out = Path(args.out) if args.out else Path(args.checkpoint).parent / "test" / f"height{args.height}"
-    doc = evaluate_checkpoint(args.checkpoint, args.data, args.height, out, split=args.split, device=args.device,
-                              progress=not args.quiet, metric=args.metric, iou=args.iou)
+    dev = resolve_device(args.device)
+    model, cfg = model_from_checkpoint(args.checkpoint, device=dev)
+    ds = MultiHeightDataset(args.data, split=args.split, dh_inches=args.height, base_height_m=cfg.data.base_height_m)
+    if ds.label_dir is None:
+        raise Charm3rError(f"{ds.image_dir.parent / 'label'}: the {args.split} split at height {args.height:+d} "
+                           "has no label folder to test against")
+    doc = run_test(model, ds, out, input_wh=cfg.data.input_wh, device=dev, batch_size=cfg.test.batch_size,
+                   topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
+                   branches=cfg.model.depth_mode in FUSED_DEPTH_MODES, metric=args.metric, iou=args.iou,
+                   progress=not args.quiet, extra={"dh_inches": args.height, "split": args.split})
     print(format_table(doc))
     print(f"{doc['frames']} frames of {args.split} at dh={args.height:+d} in (camera {doc['cam_height_m']:.3f} m); "
           f"predictions in {out / 'data'}, numbers in {out / 'metrics.json'}")
@@ -91,12 +102,11 @@ def _cmd_test(args) -> int:
 def _cmd_predict(args) -> int:
     from tqdm import tqdm
 
-    from .study import write_predictions
-    from .train import model_from_checkpoint, predict_samples, resolve_device
-    from .train.infer import collect_inputs, focal_warnings, training_focal_px
-    from .train.loop import load_checkpoint
+    from .data import ImageFolder, write_label_folder
+    from .engine import focal_warnings, predict_samples, training_focal_px
+    from .train import load_checkpoint, model_from_checkpoint, resolve_device
 
-    samples = collect_inputs(args.images, args.calib, args.camera_height)
+    samples = ImageFolder(args.images, args.calib, args.camera_height)
     dev = resolve_device(args.device)
     ckpt = load_checkpoint(args.checkpoint)
     model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
@@ -107,7 +117,7 @@ def _cmd_predict(args) -> int:
     it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=cfg.data.input_wh,
                          device=dev, topk=cfg.test.topk, score_threshold=args.score_threshold)
     for s, objects in it:
-        write_predictions(out / "data", [(s.frame_id, objects)])
+        write_label_folder(out / "data", [(s.frame_id, objects)])
         n_obj += len(objects)
         if args.draw:
             from .viz import draw_scene
@@ -158,10 +168,7 @@ def _cmd_sweep(args) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="charm3r", description="charm3r: monocular 3D detection that stays accurate when the camera height changes (CHARM3R, ICCV 2025). Each command below has its own --help.")
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _add_generate(sub) -> None:
     g = sub.add_parser("generate", help="render the multi-height dataset")
     g.add_argument("--out", required=True, help="dataset root to write (resumable)")
     g.add_argument("--preset", default="cpu", help="cpu (448x192, default) or carla (512x512)")
@@ -186,6 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate)
 
+
+def _add_show(sub) -> None:
     s = sub.add_parser("show", help="draw GT 3D boxes and a bird's-eye view of one frame")
     s.add_argument("data")
     s.add_argument("--height", type=int, default=0, help="height change in inches")
@@ -194,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.set_defaults(func=_cmd_show)
 
+
+def _add_evaluate(sub) -> None:
     e = sub.add_parser("evaluate", help="KITTI AP (devkit rules) and MDE of a prediction folder")
     e.add_argument("--gt", required=True, help="ground-truth label folder")
     e.add_argument("--pred", required=True, help="prediction folder (16-field KITTI lines)")
@@ -203,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--json", default=None, help="also write the numbers here")
     e.set_defaults(func=_cmd_evaluate)
 
+
+def _add_train(sub) -> None:
     t = sub.add_parser("train", help="train the detector from a YAML config (torchrun for several processes)")
     t.add_argument("config", help="YAML config, e.g. configs/cpu.yaml")
     t.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
@@ -214,6 +227,8 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=_cmd_train)
 
+
+def _add_test(sub) -> None:
     te = sub.add_parser("test", help="predict and evaluate a split at one height with a checkpoint")
     te.add_argument("checkpoint")
     te.add_argument("--data", required=True, help="multi-height dataset root")
@@ -226,6 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     te.add_argument("--quiet", action="store_true")
     te.set_defaults(func=_cmd_test)
 
+
+def _add_predict(sub) -> None:
     pr = sub.add_parser("predict", help="detect in a folder of images with their calib and camera height")
     pr.add_argument("checkpoint")
     pr.add_argument("--images", required=True, help="folder of .png/.jpg images, or one image")
@@ -240,6 +257,8 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--quiet", action="store_true")
     pr.set_defaults(func=_cmd_predict)
 
+
+def _add_sweep(sub) -> None:
     sw = sub.add_parser("sweep", help="the height study: train each method, test it at every height, report")
     sw.add_argument("study", help="study file, e.g. configs/studies/demo.yaml")
     sw.add_argument("--out", default=None, help="run folder (default runs/<study name>); resumable")
@@ -250,6 +269,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 
+
+def _add_curve(sub) -> None:
     cu = sub.add_parser("curve", help="a run's learning curve: test each kept snapshot on the val split")
     cu.add_argument("run", help="run folder trained with train.snapshot_every_steps")
     cu.add_argument("--data", required=True, help="multi-height dataset root (its val split is tested)")
@@ -260,6 +281,8 @@ def build_parser() -> argparse.ArgumentParser:
     cu.add_argument("--quiet", action="store_true")
     cu.set_defaults(func=_cmd_curve)
 
+
+def _add_compare(sub) -> None:
     co = sub.add_parser("compare", help="named models side by side at one height (the recipe table)")
     co.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
     co.add_argument("--data", required=True, help="multi-height dataset root (its val split is tested)")
@@ -269,6 +292,20 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--device", default="auto")
     co.add_argument("--quiet", action="store_true")
     co.set_defaults(func=_cmd_compare)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="charm3r", description="charm3r: monocular 3D detection that stays accurate when the camera height changes (CHARM3R, ICCV 2025). Each command below has its own --help.")
+    sub = p.add_subparsers(dest="command", required=True)
+    _add_generate(sub)
+    _add_show(sub)
+    _add_evaluate(sub)
+    _add_train(sub)
+    _add_test(sub)
+    _add_predict(sub)
+    _add_sweep(sub)
+    _add_curve(sub)
+    _add_compare(sub)
     return p
 
 

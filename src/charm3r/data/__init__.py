@@ -3,6 +3,7 @@
 from .datasets import (
     KITTI_DEFAULT_HEIGHT_M,
     FrameDataset,
+    ImageFolder,
     KittiDataset,
     MultiHeightDataset,
     Sample,
@@ -22,6 +23,7 @@ from .kitti import (
     read_label,
     write_calib,
     write_label,
+    write_label_folder,
 )
 
 __all__ = [name for name in dir() if not name.startswith("_")]

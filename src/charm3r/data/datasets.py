@@ -195,3 +195,73 @@ class MultiHeightDataset(FrameDataset):
                          label_dir=label_dir if label_dir.is_dir() else None, frame_ids=ids,
                          default_height_m=base_height_m + dh_inches * 0.0254, dh_inches=dh_inches,
                          **kwargs)
+
+
+class ImageFolder:
+    """Unlabelled frames for ``charm3r predict``: every image of a folder (or one image file), each
+    with its calib, as :class:`Sample` objects (a sequence: ``len``, indexing, iteration).
+
+    ``calib`` is one KITTI calib file for all images or a folder of ``<image stem>.txt`` files. The
+    camera height is ``camera_height_m`` when given, else the calib's ``gd_to_cam`` height. Every
+    input is checked (and every image decoded) here, before anything runs; all problems are reported
+    together in one error.
+    """
+
+    def __init__(self, images, calib, camera_height_m: float | None = None):
+        import math
+
+        from ..errors import Charm3rError
+
+        images, calib = Path(images), Path(calib)
+        if camera_height_m is not None and not (math.isfinite(camera_height_m) and camera_height_m > 0):
+            raise Charm3rError(f"--camera-height must be > 0 m and finite, got {camera_height_m}")
+        if images.is_dir():
+            paths = sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if not paths:
+                raise Charm3rError(f"{images}: no images ({'/'.join(IMAGE_SUFFIXES)})")
+        elif images.is_file():
+            paths = [images]
+        else:
+            raise Charm3rError(f"{images}: no such image or folder")
+        if not calib.exists():
+            raise Charm3rError(f"{calib}: no such calib file or folder")
+        problems, self.samples, cache = [], [], {}
+        for p in paths:
+            try:
+                self.samples.append(self._sample(p, calib, camera_height_m, cache))
+            except DataFormatError as exc:
+                problems.append(str(exc))
+        if problems:
+            raise Charm3rError(f"{len(problems)} of {len(paths)} inputs are bad, nothing was predicted:\n  "
+                               + "\n  ".join(problems))
+
+    @staticmethod
+    def _sample(p: Path, calib: Path, camera_height_m, cache: dict) -> Sample:
+        from ..errors import GeometryError
+
+        cpath = calib / f"{p.stem}.txt" if calib.is_dir() else calib
+        if cpath not in cache:
+            if not cpath.is_file():
+                raise DataFormatError(f"no calib for image {p.name}", path=cpath)
+            cache[cpath] = read_calib(cpath)
+        c = cache[cpath]
+        if camera_height_m is None and c.gd_to_cam is None:
+            raise DataFormatError("calib has no gd_to_cam line to give the camera height; pass --camera-height",
+                                  path=cpath)
+        try:
+            camera = c.camera(height_override_m=camera_height_m)
+        except GeometryError as exc:
+            raise DataFormatError(f"bad camera: {exc}", path=cpath) from None
+        if not camera.cam_height_m > 0:
+            raise DataFormatError(f"camera height must be > 0 m, got {camera.cam_height_m:.4f}", path=cpath)
+        read_image(p)  # every image decoded before anything is predicted or written
+        return Sample(frame_id=p.stem, image_path=p, calib=c, camera=camera, objects=[])
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> Sample:
+        return self.samples[index]
+
+    def __iter__(self):
+        return iter(self.samples)

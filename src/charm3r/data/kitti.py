@@ -105,6 +105,15 @@ def write_label(path: str | os.PathLike, objects: list[Object3D]) -> None:
     atomic_write_text(path, "".join(o.to_line() + "\n" for o in objects))
 
 
+def write_label_folder(folder: str | os.PathLike, frames) -> None:
+    """Write ``[(frame_id, objects)]`` as ``FOLDER/<frame_id>.txt`` label files (each atomically;
+    16 fields where the objects have scores, as predictions do)."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    for fid, objects in frames:
+        write_label(folder / f"{fid}.txt", objects)
+
+
 _CALIB_SHAPES = {"P0": (3, 4), "P1": (3, 4), "P2": (3, 4), "P3": (3, 4), "R0_rect": (3, 3),
                  "Tr_velo_to_cam": (3, 4), "Tr_imu_to_velo": (3, 4), "gd_to_cam": (3, 4),
                  "intrinsics": (3, 3)}

@@ -1,5 +1,5 @@
-"""The height-robustness study: testing checkpoints across heights (and, later, sweeps and reports)."""
+"""The height-robustness study: checkpoints tested across heights, sweeps, the recipe tables and reports."""
 
-from .testing import evaluate_checkpoint, write_predictions
+from .testing import OfflineMerge, evaluate_checkpoint
 
-__all__ = ["evaluate_checkpoint", "write_predictions"]
+__all__ = ["OfflineMerge", "evaluate_checkpoint"]

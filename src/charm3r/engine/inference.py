@@ -1,4 +1,5 @@
-"""Running a trained detector on frames: batches of samples in, KITTI-format objects out.
+"""Running a trained detector on frames: batches of samples in, KITTI-format objects out (the
+engine's first half; :mod:`.evaluation` is the second).
 
 The image is resized to the model's input size with its intrinsics (``K' = A K``); the detections'
 2D boxes are mapped back to the original pixels, and the 3D boxes are in the camera frame, which the
@@ -18,7 +19,7 @@ from ..data import Object3D, Sample
 from ..data.kitti import shift_objects
 from ..geometry import backproject, rotation_y_from_alpha
 from ..model import CLASS_NAMES, Detector
-from .data import resize_to_input, to_input_tensor
+from ..train.data import input_focal_px, resize_to_input, to_input_tensor
 
 
 def detections_to_objects(det: dict, K_input: np.ndarray, A: np.ndarray, image_wh) -> list[Object3D]:
@@ -50,10 +51,11 @@ def detections_to_objects(det: dict, K_input: np.ndarray, A: np.ndarray, image_w
 
 def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, device="cpu", batch_size: int = 8,
                     topk: int = 50, score_threshold: float = 0.05,
-                    extras: bool = False, merge_with: Detector | None = None) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
+                    extras: bool = False) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
     """Yield ``(sample, objects)`` per sample, in order; with ``extras`` also the raw detections
-    (with the regressed and ground depths of fused models). ``merge_with``: the offline merge of the
-    paper's Table 6: a second model's depth on the same detections, averaged with this one's."""
+    (with the regressed and ground depths of fused models). ``model`` is a :class:`Detector` or
+    anything with its ``eval()`` and ``detect()`` (e.g. the study's offline merge of two models).
+    Objects are in the calib's label frame (:attr:`Calibration.offset_m`)."""
     model.eval()
     batch: list[Sample] = []
 
@@ -69,17 +71,6 @@ def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, dev
         K = torch.stack(Ks).to(device)
         H = torch.tensor(hs, dtype=torch.float32, device=device)
         dets = model.detect(x, K, H, topk=topk, score_threshold=score_threshold)
-        if merge_with is not None:
-            rois = torch.cat([torch.cat([torch.full((len(d["score"]), 1), float(b), device=x.device), d["box2d"]], 1)
-                              for b, d in enumerate(dets)])
-            cls = torch.cat([d["cls"] for d in dets])
-            z2 = merge_with.heads_on(x, K, H, rois, cls)["z"] if len(cls) else torch.zeros(0, device=x.device)
-            start = 0
-            for d in dets:
-                n = len(d["score"])
-                d["z_other"] = z2[start:start + n]
-                d["z"] = (d["z"] + d["z_other"]) / 2
-                start += n
         for s, det, Kb, A in zip(batch, dets, Ks, As):
             h, w = s.image.shape[:2]
             # out of the camera's frame into the calib's label frame (KITTI: rectified camera 0)
@@ -95,61 +86,6 @@ def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, dev
         yield from run(batch)
 
 
-def collect_inputs(images, calib, camera_height_m: float | None = None) -> list[Sample]:
-    """Samples for ``charm3r predict``: every image of a folder (or one image file), each with its calib.
-
-    ``calib`` is one KITTI calib file for all images or a folder of ``<image stem>.txt`` files. The
-    camera height is ``camera_height_m`` when given, else the calib's ``gd_to_cam`` height. Every
-    input is checked before anything runs; all problems are reported together in one error.
-    """
-    from pathlib import Path
-
-    from ..data import read_calib, read_image
-    from ..data.datasets import IMAGE_SUFFIXES
-    from ..errors import Charm3rError, DataFormatError, GeometryError
-
-    images, calib = Path(images), Path(calib)
-    if camera_height_m is not None and not (math.isfinite(camera_height_m) and camera_height_m > 0):
-        raise Charm3rError(f"--camera-height must be > 0 m and finite, got {camera_height_m}")
-    if images.is_dir():
-        paths = sorted(p for p in images.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-        if not paths:
-            raise Charm3rError(f"{images}: no images ({'/'.join(IMAGE_SUFFIXES)})")
-    elif images.is_file():
-        paths = [images]
-    else:
-        raise Charm3rError(f"{images}: no such image or folder")
-    if not calib.exists():
-        raise Charm3rError(f"{calib}: no such calib file or folder")
-    problems, samples, cache = [], [], {}
-    for p in paths:
-        cpath = calib / f"{p.stem}.txt" if calib.is_dir() else calib
-        try:
-            if cpath not in cache:
-                if not cpath.is_file():
-                    raise DataFormatError(f"no calib for image {p.name}", path=cpath)
-                cache[cpath] = read_calib(cpath)
-            c = cache[cpath]
-            if camera_height_m is None and c.gd_to_cam is None:
-                raise DataFormatError("calib has no gd_to_cam line to give the camera height; pass "
-                                      "--camera-height", path=cpath)
-            try:
-                camera = c.camera(height_override_m=camera_height_m)
-            except GeometryError as exc:
-                raise DataFormatError(f"bad camera: {exc}", path=cpath) from None
-            if not camera.cam_height_m > 0:
-                raise DataFormatError(f"camera height must be > 0 m, got {camera.cam_height_m:.4f}", path=cpath)
-            read_image(p)  # every image decoded before anything is predicted or written
-        except DataFormatError as exc:
-            problems.append(str(exc))
-            continue
-        samples.append(Sample(frame_id=p.stem, image_path=p, calib=c, camera=camera, objects=[]))
-    if problems:
-        raise Charm3rError(f"{len(problems)} of {len(paths)} inputs are bad, nothing was predicted:\n  "
-                           + "\n  ".join(problems))
-    return samples
-
-
 FOCAL_TOLERANCE = 0.2
 
 
@@ -160,7 +96,7 @@ def training_focal_px(ckpt: dict, cfg) -> float | None:
     if "input_focal_px" in ckpt:
         return float(ckpt["input_focal_px"])
     from ..errors import Charm3rError
-    from .data import input_focal_px, training_frames
+    from ..train.data import training_frames
 
     try:
         ds = training_frames(cfg.data.root, cfg.data.train_heights[:1], split=cfg.data.split,
@@ -174,8 +110,6 @@ def focal_warnings(samples, input_wh, train_focal_px: float | None, *, tolerance
     """One line per focal length (after the resize to ``input_wh``) that differs from the training
     one by more than ``tolerance``: the network reads depth from apparent size, so its depths are
     off by about the same factor there."""
-    from .data import input_focal_px
-
     if not train_focal_px:
         return []
     seen: dict[float, list[str]] = {}
