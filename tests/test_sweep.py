@@ -38,10 +38,10 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
         cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", list(m.overrides))
         assert (cfg.model.backbone, cfg.model.depth_mode) == ("regnetx_002_ses", mode)
     bad = tmp_path / "bad.yaml"
-    bad.write_text(f"data: {root}\nconfig: configs/cpu.yaml\nmethods: [sauce]\n")
+    bad.write_text(f"data: {root}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [sauce]\n")
     with pytest.raises(ConfigError, match="unknown method 'sauce'"):
         Study.load(bad)
-    bad.write_text(f"data: {root}\nconfig: configs/cpu.yaml\nmethods: [source]\ntest_heights: [99]\n")
+    bad.write_text(f"data: {root}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [source]\ntest_heights: [99]\n")
     with pytest.raises(ConfigError, match=r"test heights \[99\] are not in"):
         plan(Study.load(bad))
 
