@@ -12,8 +12,9 @@ EPOCHS = 300  # 2 steps each: 600 optimiser steps, 5-6 minutes on 2 CPU cores
 
 
 def moderate_cars(sample) -> int:
-    return sum(1 for o in sample.objects if o.cls == "Car" and o.box2d[3] - o.box2d[1] >= 25
-               and o.occluded <= 1 and o.truncated <= 0.3)
+    from charm3r.eval.kitti_ap import within_difficulty
+
+    return sum(1 for o in sample.objects if o.cls == "Car" and within_difficulty(o, "moderate"))
 
 
 @pytest.mark.slow

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataFormatError
-from ..geometry import Camera
+from ..geometry import BASE_HEIGHT_M, Camera, dh_inches_to_m
 from .kitti import KITTI_CLASSES, Calibration, Object3D, read_calib, read_image, read_label
 
 KITTI_DEFAULT_HEIGHT_M = 1.65
@@ -182,7 +182,7 @@ class MultiHeightDataset(FrameDataset):
     """
 
     def __init__(self, root, *, split: str = "train", dh_inches: int = 0,
-                 base_height_m: float = 1.511, **kwargs):
+                 base_height_m: float = BASE_HEIGHT_M, **kwargs):
         root = Path(root)
         base = multi_height_dir(root, split, dh_inches)
         if not base.is_dir():
@@ -193,7 +193,7 @@ class MultiHeightDataset(FrameDataset):
         label_dir = base / "label"
         super().__init__(image_dir=base / "image", calib_dir=base / "calib",
                          label_dir=label_dir if label_dir.is_dir() else None, frame_ids=ids,
-                         default_height_m=base_height_m + dh_inches * 0.0254, dh_inches=dh_inches,
+                         default_height_m=base_height_m + dh_inches_to_m(dh_inches), dh_inches=dh_inches,
                          **kwargs)
 
 

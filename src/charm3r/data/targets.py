@@ -17,9 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry import box3d_center, heading_bin, project_points
-from .kitti import Object3D
+from .kitti import DETECTION_CLASSES, Object3D
 
-TARGET_CLASSES = ("Car", "Pedestrian", "Cyclist")
+TARGET_CLASSES = DETECTION_CLASSES
 
 
 FILTER_ON = ("original", "augmented")

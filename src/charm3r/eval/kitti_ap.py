@@ -15,18 +15,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..data.kitti import Object3D
+from ..data.kitti import DETECTION_CLASSES, Object3D
 from ..errors import ConfigError
 from . import _match
 from .iou import box2d_iou_pairs, iou_3d_pairs
 
-CLASSES = ("Car", "Pedestrian", "Cyclist")
+CLASSES = DETECTION_CLASSES
 NEIGHBOURS = {"Car": "Van", "Pedestrian": "Person_sitting"}
 DIFFICULTIES = ("easy", "moderate", "hard")
 MIN_HEIGHT = (40.0, 25.0, 25.0)
 MAX_OCCLUSION = (0, 1, 2)
 MAX_TRUNCATION = (0.15, 0.3, 0.5)
 METRICS = ("2d", "bev", "3d", "aos")
+
+
+def within_difficulty(obj, difficulty: str = "moderate") -> bool:
+    """Whether a GT object meets a KITTI difficulty's rules (box height, occlusion, truncation).
+
+    >>> from charm3r.data import Object3D
+    >>> within_difficulty(Object3D("Car", truncated=0.2, occluded=1, box2d=[0, 0, 50, 30]))
+    True
+    >>> within_difficulty(Object3D("Car", truncated=0.2, occluded=1, box2d=[0, 0, 50, 30]), "easy")
+    False
+    """
+    k = DIFFICULTIES.index(difficulty)
+    return (obj.box2d[3] - obj.box2d[1] >= MIN_HEIGHT[k] and obj.occluded <= MAX_OCCLUSION[k]
+            and obj.truncated <= MAX_TRUNCATION[k])
 # IoU thresholds per class for (2d, bev, 3d); "loose" is the devkit's second set (Car 0.5 in BEV/3D)
 IOU_PRESETS = {
     "strict": {"Car": (0.7, 0.7, 0.7), "Pedestrian": (0.5, 0.5, 0.5), "Cyclist": (0.5, 0.5, 0.5)},

@@ -35,6 +35,8 @@ from .ground import (
 from ._backend import wrap_angle
 
 INCH_M = 0.0254
+# the camera height at dH = 0 of the authors' CARLA data and of the rendered data (metres)
+BASE_HEIGHT_M = 1.511
 PAPER_DH_INCHES = (-27, -24, -18, -12, -6, 0, 6, 12, 18, 24, 30)
 
 

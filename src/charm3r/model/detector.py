@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from ..data.kitti import DETECTION_CLASSES
 from ..errors import NonFiniteError
 from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
@@ -22,7 +23,7 @@ from .decode import decode_heading, decode_peaks, predicted_rois
 from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, fuse_depth, ground_depth
 from .heads import DenseHeads, RoiHead
 
-CLASS_NAMES = ("Car", "Pedestrian", "Cyclist")
+CLASS_NAMES = DETECTION_CLASSES
 # class mean sizes (h, w, l), metres: the authors' CARLA data (SPEC section 4)
 MEAN_SIZES_HWL = ((1.8032, 2.1036, 4.8104), (1.7431, 0.8494, 0.9110), (1.7336, 0.8230, 1.7530))
 

@@ -193,18 +193,18 @@ def qualitative_figure(data_root, dh_inches: int, pred_dirs: dict, out: Path, *,
     """The validation frame with the most Moderate cars at ``dh_inches``: GT and each method's boxes,
     image and bird's-eye view (paper figure 11)."""
     from ..data import MultiHeightDataset, read_label
-    from ..data.kitti import shift_objects
+    from ..data.kitti import DETECTION_CLASSES, shift_objects
+    from ..eval.kitti_ap import within_difficulty
     from ..viz import draw_scene
 
     ds = MultiHeightDataset(data_root, split="val", dh_inches=dh_inches)
 
     def moderate(s):
-        return sum(1 for o in s.objects if o.cls == "Car" and o.box2d[3] - o.box2d[1] >= 25 and o.occluded <= 1
-                   and o.truncated <= 0.3)
+        return sum(1 for o in s.objects if o.cls == "Car" and within_difficulty(o, "moderate"))
 
     best = max(range(len(ds)), key=lambda i: (moderate(ds[i]), -i))
     s = ds[best]
-    groups = {"GT": [o for o in s.objects if o.cls in ("Car", "Pedestrian", "Cyclist")]}
+    groups = {"GT": [o for o in s.objects if o.cls in DETECTION_CLASSES]}
     for name, d in pred_dirs.items():
         p = Path(d) / f"{s.frame_id}.txt"
         groups[name] = [o for o in read_label(p, with_score=True) if o.score >= min_score] if p.is_file() else []

@@ -65,6 +65,19 @@ RESULT_COLUMNS = ("method", "seed", "dh_inches", "ap3d_70", "ap3d_50", "apbev_70
 
 
 @dataclass(frozen=True)
+class StudyFile:
+    """The keys of a study file (``set``: ``section.key=value`` overrides of the config for every
+    method; ``generate``: ``charm3r generate`` settings, validated as :class:`GenerateConfig`)."""
+
+    data: str
+    config: str
+    methods: tuple[str, ...]
+    seeds: tuple[int, ...] = (0,)
+    test_heights: str | tuple[int, ...] = "all"
+    set: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
 class Study:
     data: str
     config: str
@@ -77,49 +90,46 @@ class Study:
 
     @classmethod
     def load(cls, path) -> "Study":
+        """Read and validate a study file (the same validator as training configs: unknown keys,
+        types and ranges are errors naming the key); ``config`` is relative to the study file."""
+        from .._config import build_dataclass
+        from ..synth import GenerateConfig
+
         path = Path(path)
         if not path.is_file():
             raise ConfigError(f"study file not found: {path}")
         doc = yaml.safe_load(path.read_text()) or {}
-        known = {"data", "config", "set", "methods", "seeds", "test_heights", "generate"}
-        unknown = sorted(set(doc) - known)
-        if unknown:
-            raise ConfigError(f"{path}: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})")
+        if not isinstance(doc, dict):
+            raise ConfigError(f"{path}: expected a mapping of study settings")
+        doc = dict(doc)
+        gen = doc.pop("generate", None)
         for key in ("data", "config", "methods"):
             if key not in doc:
                 raise ConfigError(f"{path}: missing key {key!r}")
-        methods = tuple(doc["methods"])
-        bad = [m for m in methods if m not in ALL_METHODS]
+        try:
+            f = build_dataclass(StudyFile, doc)
+            if gen is not None:
+                build_dataclass(GenerateConfig, gen, "generate")
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        bad = [m for m in f.methods if m not in ALL_METHODS]
         if bad:
             raise ConfigError(f"{path}: unknown method {bad[0]!r} (known: {', '.join(ALL_METHODS)})")
-        heights = doc.get("test_heights", "all")
-        if heights != "all" and not (isinstance(heights, list) and all(isinstance(h, int) for h in heights)):
-            raise ConfigError(f"{path}: test_heights must be 'all' or a list of inches, got {heights!r}")
-        gen = doc.get("generate")
-        if gen is not None:
-            from ..synth import GenerateConfig
-
-            if not isinstance(gen, dict):
-                raise ConfigError(f"{path}: generate must be a mapping of charm3r generate settings")
-            fields = set(GenerateConfig.__dataclass_fields__)
-            bad_keys = sorted(set(gen) - fields)
-            if bad_keys:
-                raise ConfigError(f"{path}: generate: unknown key {bad_keys[0]!r} (known: {', '.join(sorted(fields))})")
-        config = Path(doc["config"])
+        if f.test_heights != "all" and not isinstance(f.test_heights, tuple):
+            raise ConfigError(f"{path}: test_heights must be 'all' or a list of inches, got {f.test_heights!r}")
+        config = Path(f.config)
         if not config.is_absolute():  # relative to the study file, wherever the command runs
             config = path.parent / config
         if not config.is_file():
-            raise ConfigError(f"{path}: config {doc['config']} not found (read as {config}, relative to the study file)")
-        return cls(data=str(doc["data"]), config=str(config), methods=methods,
-                   seeds=tuple(int(s) for s in doc.get("seeds", [0])),
-                   test_heights=tuple(heights) if heights != "all" else "all",
-                   overrides=tuple(doc.get("set", []) or []), generate=gen, source=str(path))
+            raise ConfigError(f"{path}: config {f.config} not found (read as {config}, relative to the study file)")
+        return cls(data=f.data, config=str(config), methods=f.methods, seeds=f.seeds, test_heights=f.test_heights,
+                   overrides=f.set, generate=gen, source=str(path))
 
     def generate_config(self):
+        from .._config import build_dataclass
         from ..synth import GenerateConfig
 
-        gen = {k: tuple(v) if isinstance(v, list) else v for k, v in (self.generate or {}).items()}
-        return GenerateConfig(**gen)
+        return build_dataclass(GenerateConfig, self.generate or {}, "generate")
 
     def heights(self) -> list[int]:
         have = available_heights(self.data)

@@ -26,7 +26,7 @@ from .._io import TMP_PREFIX, atomic_save_image, atomic_write_json, atomic_write
 from ..data.datasets import multi_height_dir
 from ..data.kitti import calib_from_camera, write_calib, write_label
 from ..errors import ConfigError
-from ..geometry import PAPER_DH_INCHES, Camera, dh_inches_to_m
+from ..geometry import INCH_M, PAPER_DH_INCHES, Camera, dh_inches_to_m
 from .presets import PRESETS, RenderPreset
 
 SPLIT_CODES = {"train": 0, "val": 1}
@@ -66,8 +66,8 @@ class GenerateConfig:
     preset: str = "cpu"
     train_scenes: int = 20
     val_scenes: int = 10
-    train_heights: tuple = (0,)
-    val_heights: tuple = tuple(PAPER_DH_INCHES)
+    train_heights: tuple[int, ...] = (0,)
+    val_heights: tuple[int, ...] = tuple(PAPER_DH_INCHES)
     seed: int = 0
     pitch_jitter_deg: float = 0.0
     shadows: bool = True
@@ -239,7 +239,7 @@ def write_manifest(root: Path, cfg: GenerateConfig) -> dict:
     manifest = {"format": "charm3r-multi-height", "version": __version__, "preset": asdict(preset),
                 "seed": cfg.seed, "train_heights": list(cfg.train_heights),
                 "val_heights": list(cfg.val_heights), "pitch_jitter_deg": cfg.pitch_jitter_deg,
-                "inch_m": 0.0254, "counts": counts}
+                "inch_m": INCH_M, "counts": counts}
     atomic_write_json(root / "dataset.json", manifest)
     return manifest
 

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import BASE_HEIGHT_M
+
 
 @dataclass(frozen=True)
 class RenderPreset:
@@ -17,7 +19,7 @@ class RenderPreset:
     focal_px: float
     cx: float
     cy: float
-    base_height_m: float = 1.511
+    base_height_m: float = BASE_HEIGHT_M
 
     @property
     def K(self) -> np.ndarray:

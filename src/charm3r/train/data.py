@@ -10,6 +10,7 @@ import numpy as np
 import torch
 
 from ..data import MultiHeightDataset, Sample
+from ..geometry import BASE_HEIGHT_M
 from ..data.kitti import shift_objects
 from ..errors import DataFormatError
 from ..data.augment import AugmentConfig, random_augment, scale_shift_affine, warp_sample
@@ -76,7 +77,7 @@ def input_focal_px(sample: Sample, input_wh) -> float:
     return float(scale_shift_affine(wh, input_wh)[1, 1] * sample.calib.K[1, 1])
 
 
-def training_frames(root, heights, *, split: str = "train", base_height_m: float = 1.511,
+def training_frames(root, heights, *, split: str = "train", base_height_m: float = BASE_HEIGHT_M,
                     max_frames: int | None = None, image_set=None) -> list:
     """The frames of ``split`` at each height (inches), as lazily-loading datasets: those listed in
     ``image_set`` when given, the first ``max_frames`` only when given."""
