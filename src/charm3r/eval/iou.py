@@ -109,7 +109,13 @@ def iou_3d_pairs(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """``(N, M)`` rotated BEV IoU of ``(N, 5)`` and ``(M, 5)`` boxes ``(x, z, l, w, ry)``."""
+    """``(N, M)`` rotated BEV IoU of ``(N, 5)`` and ``(M, 5)`` boxes ``(x, z, l, w, ry)``.
+
+    >>> import numpy as np
+    >>> a = np.array([[0.0, 0.0, 2.0, 4.0, 0.0]])
+    >>> bev_iou(a, a + [[1.0, 0, 0, 0, 0]]).round(4).tolist()
+    [[0.3333]]
+    """
     inter = bev_intersection(boxes_a, boxes_b)
     area_a = (np.asarray(boxes_a)[:, 2] * np.asarray(boxes_a)[:, 3]).reshape(-1, 1)
     area_b = (np.asarray(boxes_b)[:, 2] * np.asarray(boxes_b)[:, 3]).reshape(1, -1)
@@ -118,7 +124,13 @@ def bev_iou(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
 
 
 def iou_3d(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
-    """``(N, M)`` 3D IoU of ``(x, y, z, h, w, l, ry)`` boxes: BEV intersection times height overlap."""
+    """``(N, M)`` 3D IoU of ``(x, y, z, h, w, l, ry)`` boxes: BEV intersection times height overlap.
+
+    >>> import numpy as np
+    >>> a = np.array([[0.0, 1.5, 10.0, 1.5, 2.0, 4.0, 0.0]])
+    >>> iou_3d(a, a).round(6).tolist()
+    [[1.0]]
+    """
     a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 7)
     b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 7)
     i, j = np.meshgrid(np.arange(len(a)), np.arange(len(b)), indexing="ij")
@@ -138,6 +150,10 @@ def box2d_overlap(boxes: np.ndarray, query: np.ndarray, *, criterion: int = -1) 
     """``(N, M)`` 2D overlaps of ``(x1, y1, x2, y2)`` boxes, as the KITTI devkit computes them.
 
     criterion -1: intersection over union; 0: over the area of ``boxes``; 1: over that of ``query``.
+
+    >>> import numpy as np
+    >>> box2d_overlap(np.array([[0.0, 0, 10, 10]]), np.array([[5.0, 0, 15, 10]])).round(4).tolist()
+    [[0.3333]]
     """
     a = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
     b = np.asarray(query, dtype=np.float64).reshape(-1, 4)

@@ -39,8 +39,8 @@ def within_difficulty(obj, difficulty: str = "moderate") -> bool:
     False
     """
     k = DIFFICULTIES.index(difficulty)
-    return (obj.box2d[3] - obj.box2d[1] >= MIN_HEIGHT[k] and obj.occluded <= MAX_OCCLUSION[k]
-            and obj.truncated <= MAX_TRUNCATION[k])
+    return bool(obj.box2d[3] - obj.box2d[1] >= MIN_HEIGHT[k] and obj.occluded <= MAX_OCCLUSION[k]
+                and obj.truncated <= MAX_TRUNCATION[k])
 # IoU thresholds per class for (2d, bev, 3d); "loose" is the devkit's second set (Car 0.5 in BEV/3D)
 IOU_PRESETS = {
     "strict": {"Car": (0.7, 0.7, 0.7), "Pedestrian": (0.5, 0.5, 0.5), "Cyclist": (0.5, 0.5, 0.5)},
@@ -227,7 +227,12 @@ class KittiEvaluator:
 
 
 def average_precision(curve: np.ndarray, ap: str = "ap40") -> float:
-    """AP40: mean of positions 1..40 (recall 1/40 .. 1); AP11: mean of positions 0, 4, ..., 40."""
+    """AP40: mean of positions 1..40 (recall 1/40 .. 1); AP11: mean of positions 0, 4, ..., 40.
+
+    >>> import numpy as np
+    >>> round(average_precision(np.ones(41)), 4), round(average_precision(np.r_[np.ones(21), np.zeros(20)]), 4)
+    (100.0, 50.0)
+    """
     if ap == "ap40":
         return float(curve[1:].sum() / 40 * 100)
     if ap == "ap11":

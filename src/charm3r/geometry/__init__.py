@@ -41,7 +41,12 @@ PAPER_DH_INCHES = (-27, -24, -18, -12, -6, 0, 6, 12, 18, 24, 30)
 
 
 def dh_inches_to_m(dh_inches: float) -> float:
-    """Height change in metres of a change named in inches (``dH = N * 0.0254``)."""
+    """Height change in metres of a change named in inches (``dH = N * 0.0254``).
+
+    >>> from charm3r.geometry import dh_inches_to_m
+    >>> round(dh_inches_to_m(30), 6)
+    0.762
+    """
     return dh_inches * INCH_M
 
 

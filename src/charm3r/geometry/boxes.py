@@ -38,6 +38,11 @@ def box3d_corners(location, dims_hwl, rotation_y):
 
     Returns:
         ``(*, 8, 3)`` corners in the order drawn in the module docstring.
+
+    >>> import numpy as np
+    >>> c = box3d_corners(np.array([[0.0, 1.5, 10.0]]), np.array([[1.5, 1.8, 4.0]]), np.array([0.0]))
+    >>> c.shape, float(c[..., 1].min()), float(c[..., 1].max())
+    ((1, 8, 3), 0.0, 1.5)
     """
     h, w, l = dims_hwl[..., 0:1], dims_hwl[..., 1:2], dims_hwl[..., 2:3]
     xo = l * B.asarray(_X, like=l)
@@ -53,7 +58,12 @@ def box3d_corners(location, dims_hwl, rotation_y):
 
 
 def box3d_center(location, dims_hwl):
-    """Geometric centre of boxes: the bottom centre lifted by h/2 (y is down)."""
+    """Geometric centre of boxes: the bottom centre lifted by h/2 (y is down).
+
+    >>> import numpy as np
+    >>> box3d_center(np.array([2.0, 1.5, 10.0]), np.array([1.6, 1.8, 4.0])).tolist()
+    [2.0, 0.7, 10.0]
+    """
     return B.stack([location[..., 0], location[..., 1] - dims_hwl[..., 0] / 2, location[..., 2]], axis=-1)
 
 
@@ -102,12 +112,21 @@ def box2d_of_corners(corners_cam, P, *, image_size_wh=None, near_m: float = 0.1)
 
 
 def alpha_from_rotation_y(rotation_y, x, z):
-    """Observation angle ``alpha = ry - atan2(x, z)``, wrapped to [-pi, pi)."""
+    """Observation angle ``alpha = ry - atan2(x, z)``, wrapped to [-pi, pi).
+
+    >>> import math
+    >>> round(float(alpha_from_rotation_y(0.0, 10.0, 10.0)), 6) == round(-math.pi / 4, 6)
+    True
+    """
     return B.wrap_angle(rotation_y - B.atan2(x, z))
 
 
 def rotation_y_from_alpha(alpha, x, z):
-    """Yaw ``ry = alpha + atan2(x, z)``, wrapped to [-pi, pi)."""
+    """Yaw ``ry = alpha + atan2(x, z)``, wrapped to [-pi, pi).
+
+    >>> round(float(rotation_y_from_alpha(alpha_from_rotation_y(0.3, 4.0, 20.0), 4.0, 20.0)), 6)
+    0.3
+    """
     return B.wrap_angle(alpha + B.atan2(x, z))
 
 
@@ -115,6 +134,10 @@ def heading_bin(angle, num_bins: int = 12):
     """Split an angle in [-pi, pi) into a bin index and a residual to the bin centre (GUP's coding).
 
     Bin ``k`` is centred at ``k * 2 pi / num_bins`` (angle first mapped to [0, 2 pi)).
+
+    >>> k, r = heading_bin(0.6)
+    >>> int(k), round(float(heading_from_bin(k, r)), 6)
+    (1, 0.6)
     """
     width = 2 * math.pi / num_bins
     a = angle % (2 * math.pi)

@@ -63,6 +63,11 @@ def backproject(uv, depth_m, K):
 
     Returns:
         ``(*, 3)`` camera-frame points.
+
+    >>> import numpy as np
+    >>> K = np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]])
+    >>> backproject(np.array([60.0, 60.0]), 10.0, K).tolist()
+    [1.0, 2.0, 10.0]
     """
     K = B.asarray(K, like=uv)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
@@ -75,6 +80,10 @@ def pitch_rotation(pitch_rad: float) -> np.ndarray:
     """World-to-camera rotation of a camera pitched down by ``pitch_rad`` (positive = looks down).
 
     Its inverse maps a camera-frame point to the level frame with ``Y = cos(d) y + sin(d) z``.
+
+    >>> R = pitch_rotation(0.0)
+    >>> bool((R == np.eye(3)).all())
+    True
     """
     c, s = math.cos(pitch_rad), math.sin(pitch_rad)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -85,6 +94,11 @@ def affine_intrinsics(K, A):
 
     Flip, scale, crop, resize and feature-map downsampling are all such maps, so the ground depth of
     an augmented pixel stays exact when computed with ``K'`` (SPEC section 3).
+
+    >>> import numpy as np
+    >>> K = np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]])
+    >>> affine_intrinsics(K, np.array([[0.5, 0, 0], [0, 0.5, 0]])).tolist()
+    [[50.0, 0.0, 25.0], [0.0, 50.0, 20.0], [0.0, 0.0, 1.0]]
     """
     A = B.asarray(A, like=K)
     A3 = B.concat([A, B.asarray(np.array([[0.0, 0.0, 1.0]]), like=A)], axis=0)
@@ -184,13 +198,24 @@ class Camera:
 def camera_offset_m(P) -> np.ndarray:
     """``t`` of a projection ``P = K [I | t]`` (metres, ``(3,)``): a point ``X`` of the frame ``P``
     projects from is at ``X + t`` in the camera's own frame. KITTI's ``P2`` projects from rectified
-    camera 0, the frame of its labels: ``t`` is about (0.06, 0, 0.003) m there, zero in rendered data."""
+    camera 0, the frame of its labels: ``t`` is about (0.06, 0, 0.003) m there, zero in rendered data.
+
+    >>> import numpy as np
+    >>> P2 = np.array([[700.0, 0, 600, 42.0], [0, 700, 180, 0], [0, 0, 1, 0]])
+    >>> camera_offset_m(P2).round(4).tolist()
+    [0.06, 0.0, 0.0]
+    """
     P = np.asarray(P, dtype=np.float64)
     check_intrinsics(P)
     return np.linalg.solve(P[:, :3], P[:, 3])
 
 
 def height_from_gd_to_cam(gd_to_cam) -> float:
-    """Camera height (metres) encoded by a ground-to-camera ``(3, 4)`` matrix: ``(R^T t)[1]``."""
+    """Camera height (metres) encoded by a ground-to-camera ``(3, 4)`` matrix: ``(R^T t)[1]``.
+
+    >>> cam = Camera.level(np.array([[100.0, 0, 50], [0, 100, 40], [0, 0, 1]]), 1.65, pitch_rad=0.05)
+    >>> round(height_from_gd_to_cam(cam.gd_to_cam()), 6)
+    1.65
+    """
     gd_to_cam = np.asarray(gd_to_cam, dtype=np.float64)
     return float((gd_to_cam[:, :3].T @ gd_to_cam[:, 3])[1])

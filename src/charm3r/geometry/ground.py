@@ -49,6 +49,9 @@ def ground_depth_pitch(v, fy, cy, cam_height_m, pitch_rad, b2=0.0, b3=0.0):
 
     ``z = (H - b2 cos d - b3 sin d) / (((v - cy) / fy) cos d + sin d)``. At ``d = 0`` it is Lemma 2.
     ``(b2, b3)`` is the camera-frame offset of the world origin (zero for the level frame).
+
+    >>> round(float(ground_depth_pitch(180.0, 100.0, 80.0, 1.5, 0.0)), 6) == round(float(ground_depth_lemma2(180.0, 100.0, 80.0, 1.5)), 6)
+    True
     """
     c, s = math.cos(pitch_rad), math.sin(pitch_rad)
     return (cam_height_m - b2 * c - b3 * s) / (((v - cy) / fy) * c + s)
@@ -58,6 +61,9 @@ def pixel_shift_for_height_change(v, depth_m, fy, dh_m):
     """Image row of a fixed point after the camera rises by ``dh_m`` (R = I): ``v + fy dH / z``.
 
     u and z do not change; a positive ``dh_m`` (camera higher) moves points down the image.
+
+    >>> round(float(pixel_shift_for_height_change(180.0, 10.0, 100.0, 0.5)), 6)
+    185.0
     """
     return v + fy * dh_m / depth_m
 
@@ -66,6 +72,9 @@ def ground_disparity_lemma2(v, fy, cy, cam_height_m, b2=0.0):
     """Inverse ground depth ``1 / z = (v - cy) / (fy (H - b2))`` of Lemma 2.
 
     Finite (zero) at the horizon row, where the depth itself is infinite, so gradients stay finite.
+
+    >>> round(float(ground_disparity_lemma2(180.0, 100.0, 80.0, 1.5)), 6)
+    0.666667
     """
     return (v - cy) / (fy * (cam_height_m - b2))
 
