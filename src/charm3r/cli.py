@@ -309,6 +309,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _log_to_stderr(*, quiet: bool) -> None:
+    """The library logs through ``logging.getLogger("charm3r...")``; the command line shows its
+    messages on stderr (warnings only with ``--quiet``). A handler is added once, to charm3r's logger
+    alone, so an embedding program's logging is left as it is."""
+    import logging
+
+    logger = logging.getLogger("charm3r")
+    if not any(getattr(h, "_charm3r_cli", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._charm3r_cli = True
+        logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 # each command's output arguments: checked before any work starts
 OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {"json": "file"},
            "train": {"out": "folder"}, "test": {"out": "folder"}, "predict": {"out": "folder"},
@@ -321,6 +336,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    _log_to_stderr(quiet=getattr(args, "quiet", False))
     if getattr(args, "heights", None):
         args.train_heights = args.val_heights = args.heights
     try:

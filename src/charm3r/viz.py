@@ -19,16 +19,9 @@ def draw_scene(image: np.ndarray, camera: Camera, groups: dict[str, list[Object3
     The first group is drawn per class colour in solid lines; further groups use dashed lines in
     one colour each.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from ._io import atomic_write_bytes
-
     h, w = image.shape[:2]
-    fig, (ax_img, ax_bev) = plt.subplots(1, 2, figsize=(10 + 4 * w / max(h, 1) * 0.4, 5),
-                                         gridspec_kw={"width_ratios": [w / h * 1.0, 0.8]})
+    fig, (ax_img, ax_bev) = new_figure((10 + 4 * w / max(h, 1) * 0.4, 5), ncols=2,
+                                       gridspec_kw={"width_ratios": [w / h * 1.0, 0.8]})
     ax_img.imshow(image)
     ax_img.set_xlim(0, w - 1)
     ax_img.set_ylim(h - 1, 0)
@@ -63,9 +56,24 @@ def draw_scene(image: np.ndarray, camera: Camera, groups: dict[str, list[Object3
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    save_figure(fig, out, dpi=100)
+
+
+def new_figure(figsize, **subplots):
+    """A matplotlib ``Figure`` and its axes (``Figure.subplots(**subplots)``), made without pyplot, so
+    a notebook's backend and figure list are left alone."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(**subplots)
+
+
+def save_figure(fig, path, *, dpi: int = 120) -> None:
+    """Write ``fig`` as a PNG, atomically."""
     import io
 
+    from ._io import atomic_write_bytes
+
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    atomic_write_bytes(out, buf.getvalue())
+    fig.savefig(buf, format="png", dpi=dpi)
+    atomic_write_bytes(path, buf.getvalue())

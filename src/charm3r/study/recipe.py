@@ -19,7 +19,7 @@ from pathlib import Path
 
 from .._io import atomic_write_text
 from ..errors import ConfigError
-from .report import _plt, _save
+from ..viz import new_figure, save_figure
 from .testing import evaluate_checkpoint
 
 CURVE_COLUMNS = ("step", "images", "ap2d_70", "ap3d_50", "ap3d_70", "mde_mean", "mde_n")
@@ -108,9 +108,8 @@ MIN_MDE_N = 20  # an MDE over fewer matched predictions is not drawn
 def plot_curve(rows: list[dict], path, *, title: str = "", lr_drops=()) -> None:
     """AP2D@0.7, AP3D@0.5, AP3D@0.7 (left axis) and MDE (right axis, where at least ``MIN_MDE_N``
     predictions are behind it) against training images; dotted lines where the learning rate drops."""
-    plt = _plt()
     x = [int(r["images"]) / 1000 for r in rows]
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = new_figure((7, 4))
     for key, label, style in (("ap2d_70", "AP2D@0.7", "-o"), ("ap3d_50", "AP3D@0.5", "-s"), ("ap3d_70", "AP3D@0.7", "-^")):
         ax.plot(x, [float(r[key]) for r in rows], style, label=label)
     ax.set_xlabel("training images (thousands)")
@@ -129,7 +128,7 @@ def plot_curve(rows: list[dict], path, *, title: str = "", lr_drops=()) -> None:
     ax.legend(lines, labels, loc="center right", fontsize=8)
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    _save(fig, Path(path))
+    save_figure(fig, Path(path), dpi=120)
 
 
 def parse_named(items: list[str]) -> list[tuple[str, Path]]:

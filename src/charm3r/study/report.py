@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import io
 import json
 import statistics
 from pathlib import Path
 
-from .._io import atomic_write_bytes
+from ..viz import new_figure, save_figure
 
 # paper Table 6 rows: our method name -> the row's label
 ABLATION_NAMES = {"source": "regress only (Source)", "ground": "ground only", "offline_merge": "offline merge",
@@ -107,24 +106,6 @@ def error_analysis_md(docs: dict, heights=(-27, 0, 30)) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _save(fig, path: Path) -> None:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=120)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def method_styles(methods) -> dict[str, dict]:
     """A distinct matplotlib style per method, for up to 20: tab20's ten dark hues with solid lines,
     then its ten light ones dashed with another marker (the default cycle repeats after ten)."""
@@ -141,8 +122,7 @@ def method_styles(methods) -> dict[str, dict]:
 
 def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> None:
     """One line per method (the median over seeds) against the height change (paper figure 7)."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7.5, 4))
+    fig, ax = new_figure((7.5, 4))
     styles = method_styles(dict.fromkeys(r["method"] for r in rows))
     for m, style in styles.items():
         hs = sorted({int(r["dh_inches"]) for r in rows if r["method"] == m})
@@ -160,14 +140,13 @@ def plot_against_height(rows: list[dict], path: Path, key: str, ylabel: str) -> 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=120)
 
 
 def plot_analysis(docs: dict, path: Path, key: str, xlabel: str, heights) -> None:
     """Car AP3D@0.7 Moderate against GT distance or IoU threshold (paper figures 9, 10), one panel
     per height, one line per method (median over seeds)."""
-    plt = _plt()
-    fig, axes = plt.subplots(1, len(heights), figsize=(4.5 * len(heights), 3.6), squeeze=False)
+    fig, axes = new_figure((4.5 * len(heights), 3.6), ncols=len(heights), squeeze=False)
     methods = list(dict.fromkeys(k[0] for k in docs))
     styles = method_styles(methods)
     for ax, h in zip(axes[0], heights):
@@ -186,7 +165,7 @@ def plot_analysis(docs: dict, path: Path, key: str, xlabel: str, heights) -> Non
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=7)
     fig.tight_layout()
-    _save(fig, path)
+    save_figure(fig, path, dpi=120)
 
 
 def qualitative_figure(data_root, dh_inches: int, pred_dirs: dict, out: Path, *, min_score: float = 0.3) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import logging
 import os
 import statistics
 from dataclasses import dataclass, field
@@ -34,6 +35,8 @@ import yaml
 from .._io import atomic_write_text
 from ..data import available_heights
 from ..errors import ConfigError
+
+log = logging.getLogger(__name__)
 
 # name -> (config overrides, training heights or None for the study's [0], per-height oracle)
 SES_BACKBONE = "model.backbone={ses}"  # filled in with the study config's backbone + "_ses"
@@ -215,7 +218,7 @@ def source_height_m(data_root) -> float:
     return ds[0].cam_height_m
 
 
-def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str, progress: bool,
+def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str,
                            calib_frames: int = 40) -> float:
     """UniDrive++'s D: the grid value with the best mean Car AP3D@0.5 (then @0.7) on the calibration
     split: the first ``calib_frames`` training frames at each training-split height other than 0,
@@ -238,8 +241,7 @@ def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str, progre
                                           max_frames=calib_frames, warp=UniDriveWarp(h_src, d))["car_moderate"]
               for h in heights]
         scores[d] = (statistics.mean(a["ap3d_50"] for a in ap), statistics.mean(a["ap3d_70"] for a in ap))
-        if progress:
-            print(f"  UniDrive++ D = {d:g} m: AP3D@0.5 {scores[d][0]:.2f}, @0.7 {scores[d][1]:.2f}", flush=True)
+        log.info("UniDrive++ D = %g m: AP3D@0.5 %.2f, @0.7 %.2f", d, scores[d][0], scores[d][1])
     best = max(DISTANCE_GRID_M, key=lambda d: (scores[d], -d))
     out.mkdir(parents=True, exist_ok=True)
     from .._io import atomic_write_json
@@ -263,8 +265,7 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
     if study.generate is not None:
         from ..synth import generate
 
-        if progress:
-            print(f"dataset {study.data} (rendered if missing; resumable)", flush=True)
+        log.info("dataset %s (rendered if missing; resumable)", study.data)
         generate(study.data, study.generate_config(), workers=max(1, min(2, os.cpu_count() or 1)),
                  progress=progress)
     models = plan(study)
@@ -282,11 +283,10 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
             from .unidrive import UNIDRIVE_DISTANCE_M, UniDriveWarp
 
             d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
-                ckpt, study, trained / m.name, device=device, progress=progress)
+                ckpt, study, trained / m.name, device=device)
             warp = UniDriveWarp(h_src, d)
         elif not ckpt.is_file():
-            if progress:
-                print(f"[{i}/{len(models)}] training {m.name} on heights {list(m.train_heights)}", flush=True)
+            log.info("[%d/%d] training %s on heights %s", i, len(models), m.name, list(m.train_heights))
             cfg = train_pkg.load_config(study.config, list(m.overrides))
             train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
         else:  # a finished model is reused only if the study still asks for the same training

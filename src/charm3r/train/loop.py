@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import csv
 import io
+import logging
 import math
 import os
 import statistics
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +30,7 @@ from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, i
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_options, loss_terms
 
 CHECKPOINT_VERSION = 1
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -200,7 +201,7 @@ class _Run:
     """The state of one training run in one process: model, optimiser, data, progress counters,
     and the files of its run folder (checkpoints, log, snapshots)."""
 
-    def __init__(self, cfg: Config, out: Path, dist: Dist, dev, *, resume: bool, progress: bool):
+    def __init__(self, cfg: Config, out: Path, dist: Dist, dev, *, resume: bool):
         self.cfg, self.out, self.dist, self.dev = cfg, out, dist, dev
         self.last, self.final, self.log_path = out / "last.pt", out / "model.pt", out / "log.csv"
         ckpt = self._resumable(resume)
@@ -224,7 +225,7 @@ class _Run:
         self.meta = {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(),
                      "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames)}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
-            self._alpha_from_labels(frames, progress)
+            self._alpha_from_labels(frames)
         self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
         if ckpt is not None:
             self._load(ckpt)
@@ -246,15 +247,14 @@ class _Run:
             raise ConfigError(f"{self.last}: the run was started with another config (differs in {', '.join(diff)})")
         return ckpt
 
-    def _alpha_from_labels(self, frames, progress: bool) -> None:
+    def _alpha_from_labels(self, frames) -> None:
         cfg = self.cfg
         prior, counts = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
         with torch.no_grad():
             self.model.alpha_prior.copy_(torch.tensor(prior))
-        if progress and self.dist.main:
-            print("alpha starts at the training labels' medians: "
-                  + ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts)),
-                  file=sys.stderr)
+        if self.dist.main:
+            log.info("alpha starts at the training labels' medians: %s",
+                     ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts)))
 
     def _load(self, ckpt: dict) -> None:
         self.model.load_state_dict(ckpt["model"])
@@ -339,7 +339,7 @@ def train(cfg: Config, out_dir, *, resume: bool = False, device: str = "auto", p
     from tqdm import tqdm
 
     dist, dev = init_distributed(device)
-    run = _Run(cfg, Path(out_dir), dist, dev, resume=resume, progress=progress)
+    run = _Run(cfg, Path(out_dir), dist, dev, resume=resume)
     end_epoch = cfg.optim.epochs if max_epochs is None else min(cfg.optim.epochs, max_epochs)
     bar = tqdm(total=cfg.optim.epochs * run.steps_per_epoch, initial=run.step, desc="train", unit="step",
                disable=not (progress and dist.main), dynamic_ncols=True)
