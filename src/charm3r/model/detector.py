@@ -9,18 +9,17 @@ outputs with the regressed, ground and fused depths. Everything is in input-imag
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
 from ..data.kitti import DETECTION_CLASSES
-from ..errors import NonFiniteError
+from ..errors import GeometryError, NonFiniteError
 from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
 from .decode import decode_heading, decode_peaks, predicted_rois
-from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, fuse_depth, ground_depth
+from .ground import ALPHA_MODES, DEPTH_MODES, bottom_centre_v, depth_mode, ground_depth
 from .heads import DenseHeads, RoiHead
 
 CLASS_NAMES = DETECTION_CLASSES
@@ -80,7 +79,35 @@ class DetectorConfig:
             raise ValueError(f"alpha_mode must be one of {ALPHA_MODES}, got {self.alpha_mode!r}")
 
 
+def check_cameras(images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> None:
+    """A :class:`GeometryError` unless ``K`` is ``(B, 3, 3)`` with finite entries and focal lengths
+    > 0 and ``cam_height_m`` is ``(B,)``, finite and > 0, for the ``B`` images of ``images``
+    (kornia's ``KORNIA_CHECK_SHAPE`` in spirit: the error names the tensor and the shape)."""
+    B = images.shape[0]
+    if tuple(K.shape) != (B, 3, 3):
+        raise GeometryError(f"K must be (B, 3, 3) with B = {B} images, got {tuple(K.shape)}")
+    if tuple(cam_height_m.shape) != (B,):
+        raise GeometryError(f"cam_height_m must be (B,) with B = {B} images, got {tuple(cam_height_m.shape)}")
+    if not bool(torch.isfinite(K).all()) or not bool((K[:, 0, 0] > 0).all() and (K[:, 1, 1] > 0).all()):
+        raise GeometryError("K must be finite with focal lengths > 0")
+    if not bool(torch.isfinite(cam_height_m).all() and (cam_height_m > 0).all()):
+        raise GeometryError(f"cam_height_m must be finite and > 0 metres, got {cam_height_m.tolist()}")
+
+
 class Detector(nn.Module):
+    """GUP Net's monocular 3D detector, with CHARM3R's ground branch and depth fusions.
+
+    A timm backbone and a stride-4 neck feed dense heads (class heatmap, 2D centre offset, 2D size);
+    an ROI head on each 2D box gives the 3D centre offset, 3D size, heading, depth residual, alpha and
+    their log-variances. The depth is made by the configured depth mode
+    (:data:`~charm3r.model.ground.DEPTH_MODE_TABLE`) from ``z_geo = f h3d / h2d``, the residual and
+    the ground depth at the bottom centre (Lemma 2 with each image's own camera height).
+
+    Entry points, all with the images first and the cameras last: :meth:`forward` (training),
+    :meth:`detect` (inference), :meth:`heads_on` (the ROI outputs on given boxes). Pixels are those
+    of the network input, depths metres in the camera's frame.
+    """
+
     def __init__(self, *, config: DetectorConfig, load_backbone_weights: bool = True):
         """``load_backbone_weights=False`` skips ``config.backbone_weights`` (a checkpoint about to be
         loaded holds the trained backbone)."""
@@ -108,7 +135,10 @@ class Detector(nn.Module):
 
     def forward_features(self, images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> torch.Tensor:
         """``(B, C, H/4, W/4)`` stride-4 features; with ``plucker`` the 6 ray channels are appended
-        to the RGB input first (SPEC section 5)."""
+        to the RGB input first (SPEC section 5). Every entry point comes through here, so the
+        cameras are checked here: ``K (B, 3, 3)`` finite with focal lengths > 0, ``cam_height_m (B,)``
+        finite and > 0 (metres), ``B`` the images' batch."""
+        check_cameras(images, K, cam_height_m)
         if self.config.plucker:
             rays = plucker_rays(K.to(images.dtype), cam_height_m.to(images.dtype), images.shape[-2:])
             images = torch.cat([images, rays], dim=1)
@@ -134,7 +164,7 @@ class Detector(nn.Module):
         cu, cv = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
         Kb = K[boxes[:, 0].long()]
         fy, cy = Kb[:, 1, 1], Kb[:, 1, 2]
-        H = cam_height_m[boxes[:, 0].long()]
+        roi_cam_height = cam_height_m[boxes[:, 0].long()]
         u_c = cu + out["offset3d"][:, 0] * w2d
         v_c = cv + out["offset3d"][:, 1] * h2d
         dims = self.mean_sizes[cls_idx] + out["size3d"]
@@ -151,14 +181,11 @@ class Detector(nn.Module):
             v_b_loss = bottom_centre_v(v_c.detach(), cv.detach(), h2d.detach(), alpha, mode=cfg.alpha_mode)
         else:
             v_b = v_b_loss = bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
-        z_ground = ground_depth(v_b, fy, cy, H, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
-        lam = torch.sigmoid(out["lam"][:, 0])
-        z = fuse_depth(cfg.depth_mode, z_geo=z_geo, z_res=z_res, z_ground=z_ground, lam=lam)
+        z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
+        mode = depth_mode(cfg.depth_mode)
+        z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
         lv_g = out["alpha_logvar"][:, 0]
-        lv = {"regress": lv_reg, "ground": lv_g,
-              "charm3r": torch.logaddexp(lv_reg, lv_g) - math.log(4.0),
-              "charm3r_official": torch.logsumexp(torch.stack([lv_g / 2, out["depth_logvar"][:, 0] / 2, lv_geo]), 0),
-              "learned": torch.logaddexp(lv_reg, lv_g) - math.log(4.0)}[cfg.depth_mode]
+        lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_g)
         return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
                 "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
                 "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": alpha, "v_b": v_b, "v_b_loss": v_b_loss, "box2d": b}
@@ -179,8 +206,9 @@ class Detector(nn.Module):
         return out
 
     @torch.no_grad()
-    def heads_on(self, images, K, cam_height_m, rois, cls_idx) -> dict:
-        """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections)."""
+    def heads_on(self, images, rois, cls_idx, K, cam_height_m) -> dict:
+        """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections); the
+        arguments in :meth:`forward`'s order."""
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
             return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())

@@ -7,14 +7,72 @@ pixels when it forms the bottom centre; here the caller converts feature-map coo
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import torch
 
 from ..geometry import ground_disparity_lemma2
 
-DEPTH_MODES = ("regress", "charm3r", "charm3r_official", "learned", "ground")
 ALPHA_MODES = ("product", "sum")
+
+
+@dataclass(frozen=True)
+class DepthMode:
+    """How a depth mode makes an object's depth and its log-variance from the branches.
+
+    ``depth(z_geo, z_res, z_ground, lam)``: metres; ``z_geo = f h3d / h2d``, ``z_res`` the regressed
+    residual, ``z_ground`` the ground branch's depth, ``lam`` the learned mode's raw weight.
+    ``logvar(lv_geo, lv_res, lv_reg, lv_ground)``: log-variances (m^2) of ``z_geo``, of the residual,
+    of ``z_reg = z_geo + z_res`` (their log-sum-exp) and of the ground branch. ``fused``: the depth
+    mixes a regressed and a ground branch (each branch's MDE is then reported too)."""
+
+    depth: Callable
+    logvar: Callable
+    fused: bool
+
+
+def _learned(z_geo, z_res, z_ground, lam):
+    if lam is None:
+        raise ValueError("depth mode 'learned' needs lam")
+    lam = torch.clamp(lam, 0.01, 0.99)
+    return lam * (z_geo + z_res) + (1 - lam) * z_ground
+
+
+def _average_logvar(lv_geo, lv_res, lv_reg, lv_ground):
+    """The variance of the mean of two independent estimates: (v_reg + v_ground) / 4."""
+    return torch.logaddexp(lv_reg, lv_ground) - math.log(4.0)
+
+
+# every depth mode, once: the depth and its log-variance. regress: GUP's z_geo + z_res; ground: the
+# ground branch alone; charm3r: the paper's average; charm3r_official: the authors' code's
+# z_geo + (z_ground - 1) / 2 + z_res / 2 with LSE(u_g / 2, u_r / 2, u_geo); learned:
+# lam z_reg + (1 - lam) z_ground, lam = clamp(sigmoid(head), 0.01, 0.99). The learned mode's
+# log-variance is the plain average's (it does not follow lam); kept so that trained checkpoints
+# score their detections as before.
+DEPTH_MODE_TABLE: dict[str, DepthMode] = {
+    "regress": DepthMode(lambda z_geo, z_res, z_ground, lam: z_geo + z_res,
+                         lambda lv_geo, lv_res, lv_reg, lv_ground: lv_reg, fused=False),
+    "charm3r": DepthMode(lambda z_geo, z_res, z_ground, lam: (z_geo + z_res + z_ground) / 2,
+                         _average_logvar, fused=True),
+    "charm3r_official": DepthMode(lambda z_geo, z_res, z_ground, lam: z_geo + (z_ground - 1) / 2 + z_res / 2,
+                                  lambda lv_geo, lv_res, lv_reg, lv_ground: torch.logsumexp(
+                                      torch.stack([lv_ground / 2, lv_res / 2, lv_geo]), 0), fused=True),
+    "learned": DepthMode(_learned, _average_logvar, fused=True),
+    "ground": DepthMode(lambda z_geo, z_res, z_ground, lam: z_ground,
+                        lambda lv_geo, lv_res, lv_reg, lv_ground: lv_ground, fused=False),
+}
+DEPTH_MODES = tuple(DEPTH_MODE_TABLE)
 # the modes whose depth fuses a regressed and a ground branch
-FUSED_DEPTH_MODES = ("charm3r", "charm3r_official", "learned")
+FUSED_DEPTH_MODES = tuple(k for k, m in DEPTH_MODE_TABLE.items() if m.fused)
+
+
+def depth_mode(name: str) -> DepthMode:
+    """The :class:`DepthMode` called ``name``; a ``ValueError`` listing the modes otherwise."""
+    if name not in DEPTH_MODE_TABLE:
+        raise ValueError(f"depth mode must be one of {DEPTH_MODES}, got {name!r}")
+    return DEPTH_MODE_TABLE[name]
 
 
 def bottom_centre_v(v_c, v_c2d, h2d, alpha, *, mode: str = "product"):
@@ -48,27 +106,8 @@ def ground_depth(v_b, fy, cy, cam_height_m, *, relu: bool = True, far_depth_m: f
 
 
 def fuse_depth(mode: str, *, z_geo, z_res, z_ground, lam=None):
-    """Final depth of each object for a depth mode.
-
-    regress: ``z_geo + z_res``; ground: ``z_ground``; charm3r: the average of the regressed and the
-    ground depth; charm3r_official: ``z_geo + (z_ground - 1) / 2 + z_res / 2`` (the authors' code);
-    learned: ``lam z_reg + (1 - lam) z_ground`` with ``lam`` in [0.01, 0.99].
-    """
-    z_reg = z_geo + z_res
-    if mode == "regress":
-        return z_reg
-    if mode == "ground":
-        return z_ground
-    if mode == "charm3r":
-        return (z_reg + z_ground) / 2
-    if mode == "charm3r_official":
-        return z_geo + (z_ground - 1) / 2 + z_res / 2
-    if mode == "learned":
-        if lam is None:
-            raise ValueError("depth mode 'learned' needs lam")
-        lam = torch.clamp(lam, 0.01, 0.99)
-        return lam * z_reg + (1 - lam) * z_ground
-    raise ValueError(f"depth mode must be one of {DEPTH_MODES}, got {mode!r}")
+    """Final depth of each object for a depth mode (:data:`DEPTH_MODE_TABLE`)."""
+    return depth_mode(mode).depth(z_geo, z_res, z_ground, lam)
 
 
 def fit_alpha(v_b, v_c, v_c2d, h2d, *, mode: str = "product"):
