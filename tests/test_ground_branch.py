@@ -51,7 +51,9 @@ def test_ground_branch_returns_gt_depth(small_dataset, dh, aug):
             alpha = fit_alpha(t(v_b2), t(v_c2), t(v_c2d), t(h2d))
             vb = bottom_centre_v(t(v_c2), t(v_c2d), t(h2d), alpha)
             z = ground_depth(vb, K2[1, 1], K2[1, 2], s.cam_height_m)
-            assert float(z) == pytest.approx(o.location[2], rel=0.01)
+            # exact geometry in float64; what is left is the labels' rounding to 1e-4 m and the
+            # 2-decimal pixel boxes, well under 1e-3 of the depth (measured: under 2e-4)
+            assert float(z) == pytest.approx(o.location[2], rel=1e-3)
             checked += 1
     assert checked >= 5
 

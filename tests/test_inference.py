@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from charm3r.cli import main
-from charm3r.data import MultiHeightDataset, Object3D, read_label
+from charm3r.data import MultiHeightDataset, Object3D, read_calib, read_label
 from charm3r.geometry import box3d_center, project_points
 from charm3r.model.decode import decode_heading, decode_peaks
 from charm3r.engine import detections_to_objects
@@ -121,6 +121,22 @@ def test_predict_on_a_folder(small_dataset, checkpoint, tmp_path):
     a = read_label(out / "data" / f"{stems[0]}.txt", with_score=True)
     b = read_label(out2 / "data" / f"{stems[0]}.txt", with_score=True)
     assert len(a) == len(b) == 50
+    # the camera height moves only the ground branch, whose depth is proportional to it: with the
+    # same boxes, CHARM3R's z = (z_reg + z_ground) / 2 is affine in H (a third height checks it)
+    out3 = tmp_path / "out3"
+    assert main(["predict", str(checkpoint), "--images", str(images), "--calib", str(one), "--camera-height", "3.0",
+                 "--out", str(out3), "--score-threshold", "0", "--quiet"]) == 0
+    c = read_label(out3 / "data" / f"{stems[0]}.txt", with_score=True)
+    h0 = read_calib(calibs / f"{stems[0]}.txt").cam_height_m()
+    near = [k for k in range(50) if max(a[k].location[2], b[k].location[2], c[k].location[2]) < 90]
+    assert len(near) >= 10
+    for k in near:
+        np.testing.assert_allclose([a[k].box2d, b[k].box2d], [c[k].box2d, c[k].box2d], atol=0.01)
+        slope_ab = (b[k].location[2] - a[k].location[2]) / (2.2 - h0)
+        slope_bc = (c[k].location[2] - b[k].location[2]) / (3.0 - 2.2)
+        # 4-decimal files: each z to 5e-5 m, so each slope to about 2e-4 m per m
+        assert slope_ab == pytest.approx(slope_bc, abs=5e-4)
+        assert abs(slope_ab) > 0.05  # and the height does move the depth
 
 
 @pytest.mark.parametrize("case", ["missing_calib", "malformed_calib", "unreadable_image", "bad_height",

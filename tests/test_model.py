@@ -38,6 +38,20 @@ def test_detector_contract(backbone, mode):
         assert g[start].abs().sum() > 0  # gradients reach the alpha head
     else:
         assert g[start].abs().sum() == 0
+    # and inference: top-k peaks per image, each a box inside the image with a finite depth and a
+    # score in [0, 1]; the ROI head on those boxes gives the same depths through heads_on
+    m.eval()
+    x = torch.randn(2, 3, 192, 448)
+    dets = m.detect(x, K, HEIGHTS, topk=7)
+    assert len(dets) == 2
+    for b, d in enumerate(dets):
+        assert d["box2d"].shape == (7, 4) and d["uv_c"].shape == (7, 2) and d["dims_hwl"].shape == (7, 3)
+        assert torch.isfinite(d["z"]).all() and ((d["score"] >= 0) & (d["score"] <= 1)).all()
+        assert (d["box2d"][:, [0, 2]] >= 0).all() and (d["box2d"][:, [0, 2]] <= 447).all()
+        assert (d["box2d"][:, [1, 3]] >= 0).all() and (d["box2d"][:, [1, 3]] <= 191).all()
+        rois = torch.cat([torch.zeros(7, 1), d["box2d"]], 1)  # image b alone, as batch index 0
+        again = m.heads_on(x[b:b + 1], rois, d["cls"], K[b:b + 1], HEIGHTS[b:b + 1])
+        torch.testing.assert_close(again["z"], d["z"], rtol=1e-5, atol=1e-5)
 
 
 def test_ground_depth_uses_each_images_camera_height():
@@ -60,7 +74,8 @@ def test_bad_config_and_backbone():
 def test_plucker_input_sees_the_camera_height():
     torch.manual_seed(0)
     m = Detector(config=DetectorConfig(plucker=True, depth_mode="regress")).eval()
-    assert m.backbone.feature_info.channels()[0] > 0
+    stem = next(mod for mod in m.backbone.modules() if isinstance(mod, torch.nn.Conv2d))
+    assert stem.in_channels == 9  # RGB and the 6 ray channels
     x = torch.zeros(2, 3, 192, 448)
     with torch.no_grad():
         a = m.forward_features(x, K, torch.tensor([1.511, 1.511]))
