@@ -150,9 +150,9 @@ class KittiEvaluator:
         self.dc_off = np.zeros(self.n_frames + 1, dtype=np.int64)
         self.dc_off[1:] = np.cumsum(counts)
         self.dc_box = self.gt.box2d[dc] if len(dc) else np.zeros((0, 4))
-        self.no_dc_off = np.zeros(self.n_frames + 1, dtype=np.int64)
+        self.empty_dc_off = np.zeros(self.n_frames + 1, dtype=np.int64)
 
-    def _is(self, boxes: BoxSet, name: str | None) -> np.ndarray:
+    def _class_mask(self, boxes: BoxSet, name: str | None) -> np.ndarray:
         """Cached ``boxes.cls == name`` (string comparison over object arrays is slow)."""
         key = (id(boxes), name)
         cache = self.__dict__.setdefault("_cls_masks", {})
@@ -167,13 +167,13 @@ class KittiEvaluator:
         distance bin), as the difficulty filter does.
         """
         gt, dt = self.gt, self.dt
-        valid = np.where(self._is(gt, cls), 1, np.where(self._is(gt, NEIGHBOURS.get(cls)), 0, -1))
+        valid = np.where(self._class_mask(gt, cls), 1, np.where(self._class_mask(gt, NEIGHBOURS.get(cls)), 0, -1))
         ignore = ((gt.occluded > MAX_OCCLUSION[difficulty]) | (gt.truncated > MAX_TRUNCATION[difficulty])
                   | (gt.height_px <= MIN_HEIGHT[difficulty]))
         if gt_ignore is not None:
             ignore = ignore | gt_ignore
         ign_gt = np.where((valid == 1) & ~ignore, 0, np.where((valid == 0) | ((valid == 1) & ignore), 1, -1))
-        ign_dt = np.where(dt.height_px < MIN_HEIGHT[difficulty], 1, np.where(self._is(dt, cls), 0, -1))
+        ign_dt = np.where(dt.height_px < MIN_HEIGHT[difficulty], 1, np.where(self._class_mask(dt, cls), 0, -1))
         if dt_ignore is not None:
             ign_dt = np.where((ign_dt == 0) & dt_ignore, 1, ign_dt)
         return ign_gt.astype(np.int64), ign_dt.astype(np.int64)
@@ -187,7 +187,7 @@ class KittiEvaluator:
         prec, rec, aos = np.zeros(41), np.zeros(41), np.zeros(41)
         if n_valid == 0:
             return prec, rec, aos, n_valid
-        dc_off = self.dc_off if ov_key == "2d" else self.no_dc_off
+        dc_off = self.dc_off if ov_key == "2d" else self.empty_dc_off
         args = (self.ov[ov_key], self.ov_off, self.gt.offsets, self.dt.offsets, ign_gt, ign_dt,
                 self.dt.score, self.gt.alpha, self.dt.alpha, self.dt.box2d.reshape(-1, 4),
                 self.dc_box.reshape(-1, 4), dc_off, float(min_overlap))

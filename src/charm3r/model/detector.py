@@ -184,11 +184,11 @@ class Detector(nn.Module):
         z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
         mode = depth_mode(cfg.depth_mode)
         z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
-        lv_g = out["alpha_logvar"][:, 0]
-        lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_g)
+        lv_ground = out["alpha_logvar"][:, 0]
+        lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_ground)
         return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
                 "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
-                "lv_reg": lv_reg, "lv_ground": lv_g, "alpha": alpha, "v_b": v_b, "v_b_loss": v_b_loss, "box2d": b}
+                "lv_reg": lv_reg, "lv_ground": lv_ground, "alpha": alpha, "v_b": v_b, "v_b_loss": v_b_loss, "box2d": b}
 
     def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> dict:
         """Dense maps and per-ROI outputs. ``roi_cells (N, 2)`` = (batch, flat stride-4 cell): the ROIs
