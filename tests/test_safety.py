@@ -484,5 +484,5 @@ def test_testing_a_split_without_labels_is_an_error(small_dataset, tmp_path, cap
     _tiny_checkpoint(small_dataset[0], tmp_path / "m.pt")
     assert main(["test", str(tmp_path / "m.pt"), "--data", str(root), "--height", "0", "--out", str(tmp_path / "T"),
                  "--quiet"]) == 2
-    assert "has no label folder to test against" in capsys.readouterr().err
+    assert "the val split at height +0 has no label folder; nothing to test against" in capsys.readouterr().err
     assert not (tmp_path / "T").exists()

@@ -113,9 +113,28 @@ class FrameDataset:
         self.height_override_m = height_override_m
         self.known_classes = known_classes
         self.dh_inches = dh_inches
+        self.name = None  # how errors name the dataset (the multi-height layout: split and height)
 
     def __len__(self) -> int:
         return len(self.frame_ids)
+
+    def restricted(self, *, frame_ids=None, max_frames: int | None = None) -> "FrameDataset":
+        """This dataset, keeping only ``frame_ids`` (when given) and then its first ``max_frames``."""
+        if frame_ids is not None:
+            self.frame_ids = list(frame_ids)
+        if max_frames is not None:
+            self.frame_ids = self.frame_ids[:max_frames]
+        return self
+
+    def require_labels(self, what: str) -> "FrameDataset":
+        """This dataset, or a :class:`DataFormatError` naming it when it has no label folder or no
+        frames; ``what`` says what needed them (e.g. "training needs labels")."""
+        name = self.name or str(self.image_dir)
+        if self.label_dir is None:
+            raise DataFormatError(f"{name} has no label folder; {what}", path=self.image_dir.parent / "label")
+        if len(self) == 0:
+            raise DataFormatError(f"{name} has no frames", path=self.image_dir)
+        return self
 
     def __getitem__(self, index: int) -> Sample:
         fid = self.frame_ids[index]
@@ -195,6 +214,7 @@ class MultiHeightDataset(FrameDataset):
                          label_dir=label_dir if label_dir.is_dir() else None, frame_ids=ids,
                          default_height_m=base_height_m + dh_inches_to_m(dh_inches), dh_inches=dh_inches,
                          **kwargs)
+        self.name = f"the {split} split at height {dh_inches:+d}"
 
 
 class ImageFolder:

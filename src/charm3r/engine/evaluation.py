@@ -10,7 +10,6 @@ from pathlib import Path
 
 from .._io import atomic_write_json
 from ..data.kitti import shift_objects, write_label_folder
-from ..errors import DataFormatError
 from ..eval import KittiEvaluator, evaluate
 from .inference import predict_samples
 
@@ -36,10 +35,8 @@ def predict_dataset(model, dataset, *, input_wh, device="cpu", batch_size: int =
     view the model expects and ``unwarp(sample, objects)`` maps its detections back."""
     from tqdm import tqdm
 
-    if getattr(dataset, "label_dir", "") is None:
-        raise DataFormatError("the split has no label folder to test against", path=dataset.image_dir.parent / "label")
-    if len(dataset) == 0:
-        raise DataFormatError("the split has no frames", path=getattr(dataset, "image_dir", None))
+    if hasattr(dataset, "require_labels"):
+        dataset.require_labels("nothing to test against")
     originals, out = {}, Predictions()
 
     def frames():

@@ -9,7 +9,6 @@ import torch
 
 from ..data import MultiHeightDataset
 from ..engine import run_test
-from ..errors import DataFormatError
 from ..model.ground import FUSED_DEPTH_MODES
 from ..train import model_from_checkpoint, resolve_device
 
@@ -64,13 +63,7 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
         other = merge_with if isinstance(merge_with, torch.nn.Module) else model_from_checkpoint(merge_with, device=dev)[0]
         detector = OfflineMerge(model, other)
     ds = MultiHeightDataset(data_root, split=split, dh_inches=dh_inches, base_height_m=cfg.data.base_height_m)
-    if frame_ids is not None:
-        ds.frame_ids = list(frame_ids)
-    if max_frames is not None:
-        ds.frame_ids = ds.frame_ids[:max_frames]
-    if ds.label_dir is None:
-        raise DataFormatError(f"the {split} split at height {dh_inches:+d} has no label folder to test against",
-                              path=ds.image_dir.parent / "label")
+    ds.restricted(frame_ids=frame_ids, max_frames=max_frames).require_labels("nothing to test against")
     return run_test(detector, ds, out_dir, input_wh=cfg.data.input_wh, device=dev,
                     batch_size=batch_size or cfg.test.batch_size, topk=cfg.test.topk,
                     score_threshold=cfg.test.score_threshold,

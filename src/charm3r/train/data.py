@@ -93,14 +93,7 @@ def training_frames(root, heights, *, split: str = "train", base_height_m: float
                 raise DataFormatError(f"frames {missing[:5]} are not in the {split} split of {root}",
                                       path=image_set)
             ds.frame_ids = list(ids)
-        if max_frames is not None:
-            ds.frame_ids = ds.frame_ids[:max_frames]
-        if ds.label_dir is None:
-            raise DataFormatError(f"the {split} split at height {h:+d} has no label folder; training needs labels",
-                                  path=ds.image_dir.parent / "label")
-        if len(ds) == 0:
-            raise DataFormatError(f"the {split} split at height {h:+d} has no frames", path=ds.image_dir)
-        out.append(ds)
+        out.append(ds.restricted(max_frames=max_frames).require_labels("training needs labels"))
     return out
 
 
