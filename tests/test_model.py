@@ -23,14 +23,14 @@ def test_detector_contract(backbone, mode):
     with torch.no_grad():  # away from the zero init, where v_c = v_c2d and d v_b / d alpha = 0
         m.roi.out.bias.normal_(0.0, 0.1)
     out = m(torch.randn(2, 3, 192, 448), BOXES, CLS, K, HEIGHTS)
-    assert out["heatmap"].shape == (2, 3, 48, 112)
-    assert out["offset2d"].shape == out["size2d"].shape == (2, 2, 48, 112)
-    r = out["rois"]
-    assert r["z"].shape == (3,) and r["dims_hwl"].shape == (3, 3) and r["heading"].shape == (3, 24)
-    assert torch.isfinite(r["z"]).all() and torch.isfinite(r["z_logvar"]).all()
+    assert out.heatmap.shape == (2, 3, 48, 112)
+    assert out.offset2d.shape == out.size2d.shape == (2, 2, 48, 112)
+    r = out.rois
+    assert r.z.shape == (3,) and r.dims_hwl.shape == (3, 3) and r.heading.shape == (3, 24)
+    assert torch.isfinite(r.z).all() and torch.isfinite(r.z_logvar).all()
     if mode == "charm3r":
-        torch.testing.assert_close(r["z"], (r["z_reg"] + r["z_ground"]) / 2)
-    r["z"].sum().backward()
+        torch.testing.assert_close(r.z, (r.z_reg + r.z_ground) / 2)
+    r.z.sum().backward()
     g = m.roi.out.weight.grad
     alpha_row = list(ROI_LAYOUT).index("alpha")
     start = sum(list(ROI_LAYOUT.values())[:alpha_row])
@@ -51,16 +51,16 @@ def test_detector_contract(backbone, mode):
         assert (d["box2d"][:, [1, 3]] >= 0).all() and (d["box2d"][:, [1, 3]] <= 191).all()
         rois = torch.cat([torch.zeros(7, 1), d["box2d"]], 1)  # image b alone, as batch index 0
         again = m.heads_on(x[b:b + 1], rois, d["cls"], K[b:b + 1], HEIGHTS[b:b + 1])
-        torch.testing.assert_close(again["z"], d["z"], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(again.z, d["z"], rtol=1e-5, atol=1e-5)
 
 
 def test_ground_depth_uses_each_images_camera_height():
     torch.manual_seed(0)
     m = Detector(config=DetectorConfig(depth_mode="ground"))
     boxes = torch.tensor([[0, 100, 80, 160, 120], [1, 100, 80, 160, 120.0]])
-    out = m(torch.zeros(2, 3, 192, 448), boxes, torch.tensor([0, 0]), K, HEIGHTS)["rois"]
+    out = m(torch.zeros(2, 3, 192, 448), boxes, torch.tensor([0, 0]), K, HEIGHTS).rois
     # same pixels, same features (zero images), different heights: depth scales with H
-    ratio = (out["z_ground"][1] / out["z_ground"][0]).detach()
+    ratio = (out.z_ground[1] / out.z_ground[0]).detach()
     assert float(ratio) == pytest.approx(2.273 / 1.511, rel=1e-5)
 
 
@@ -92,8 +92,8 @@ def test_heads_stay_float32_under_bfloat16_autocast():
         feat = m.forward_features(x, K, HEIGHTS)
         out = m(x, BOXES, CLS, K, HEIGHTS)
     assert feat.dtype == torch.bfloat16  # the backbone and neck do run in bfloat16
-    assert out["heatmap"].dtype == torch.float32
-    assert all(v.dtype == torch.float32 for v in out["rois"].values())
+    assert out.heatmap.dtype == torch.float32
+    assert all(v.dtype == torch.float32 for v in out.rois.tensors())
     # the fused depth keeps float32 resolution: not on bfloat16's grid (8 bits: 0.25 m steps at 40 m)
-    z = out["rois"]["z"]
+    z = out.rois.z
     assert (z.to(torch.bfloat16).float() != z).any()

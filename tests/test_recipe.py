@@ -33,12 +33,12 @@ def test_depth_loss_reaches_size2d_only_through_predicted_rois(rois, reaches):
     b = _batch()
     boxes, cls, mask, cells = gather_rois(b)
     out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells if rois == "predicted" else None)
-    r = out["rois"]
+    r = out.rois
     if rois == "predicted":
         # the ROIs are the boxes the dense heads predict at the GT centre cells, not the GT boxes
-        assert not torch.allclose(r["box2d"], boxes[:, 1:])
+        assert not torch.allclose(r.box2d, boxes[:, 1:])
     else:
-        torch.testing.assert_close(r["box2d"], boxes[:, 1:])
+        torch.testing.assert_close(r.box2d, boxes[:, 1:])
     loss_terms(out, b)["depth"].backward()
     g = m.dense.size2d[-1].weight.grad
     assert (g is not None and g.abs().sum() > 0) == reaches
@@ -51,12 +51,12 @@ def test_offset3d_target_follows_the_roi():
     b = _batch()
     boxes, cls, mask, cells = gather_rois(b)
     out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
-    roi = out["rois"]["box2d"].detach()
+    roi = out.rois.box2d.detach()
     size = (roi[:, 2:] - roi[:, :2]).clamp(min=1.0)
     gt_box = b["box2d"][mask]
     c3d = (gt_box[:, :2] + gt_box[:, 2:]) / 2 + b["offset3d"][mask] * (gt_box[:, 2:] - gt_box[:, :2])
     perfect = (c3d - (roi[:, :2] + roi[:, 2:]) / 2) / size
-    out["rois"]["offset3d"] = perfect
+    out.rois.offset3d = perfect
     assert float(loss_terms(out, b)["offset3d"]) == pytest.approx(0.0, abs=1e-6)
 
 
@@ -157,12 +157,12 @@ def _grads(loss, *tensors):
 @pytest.mark.parametrize("alpha_grad", ["depth", "bottom"])
 def test_alpha_grad_decides_what_trains_alpha(alpha_grad):
     m, b, out = _fused_outputs(alpha_grad)
-    r = out["rois"]
+    r = out.rois
     depth_only = loss_terms(out, b)["depth"]
     bottom_only = loss_terms(out, b, bottom_weight=1.0)["depth"] - depth_only
-    size2d = out["size2d"]
-    g_alpha_depth, g_size_depth = _grads(depth_only, r["alpha"], size2d)
-    g_alpha_bottom, g_size_bottom = _grads(bottom_only, r["alpha"], size2d)
+    size2d = out.size2d
+    g_alpha_depth, g_size_depth = _grads(depth_only, r.alpha, size2d)
+    g_alpha_bottom, g_size_bottom = _grads(bottom_only, r.alpha, size2d)
     # the fused depth trains the 2D box through the ground depth either way
     assert g_size_depth.abs().sum() > 0
     assert g_alpha_bottom.abs().sum() > 0
@@ -177,7 +177,7 @@ def test_alpha_grad_leaves_the_outputs_unchanged():
     _, _, a = _fused_outputs("depth")
     _, _, b = _fused_outputs("bottom")
     for k in ("z", "z_ground", "z_reg", "v_b", "v_b_loss", "alpha"):
-        torch.testing.assert_close(a["rois"][k], b["rois"][k])
+        torch.testing.assert_close(getattr(a.rois, k), getattr(b.rois, k))
 
 
 def test_alpha_grad_bottom_needs_the_bottom_term():

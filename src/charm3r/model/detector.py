@@ -9,7 +9,7 @@ outputs with the regressed, ground and fused depths. Everything is in input-imag
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
@@ -77,6 +77,44 @@ class DetectorConfig:
             raise ValueError(f"depth_mode must be one of {DEPTH_MODES}, got {self.depth_mode!r}")
         if self.alpha_mode not in ALPHA_MODES:
             raise ValueError(f"alpha_mode must be one of {ALPHA_MODES}, got {self.alpha_mode!r}")
+
+
+@dataclass
+class RoiOutputs:
+    """The ROI head's outputs for ``N`` ROIs. Pixels are the network input's; depths and sizes are
+    metres in the camera's frame (x right, y down, z forward); log-variances are of metres^2."""
+
+    box2d: torch.Tensor  # (N, 4) the ROI, x1 y1 x2 y2 px
+    offset3d: torch.Tensor  # (N, 2) projected 3D centre minus the ROI's centre, over its width and height
+    size3d: torch.Tensor  # (N, 3) h, w, l residual to the class mean size, m
+    dims_hwl: torch.Tensor  # (N, 3) h, w, l, m
+    heading: torch.Tensor  # (N, 24) 12 bin logits then 12 in-bin residuals (rad)
+    u_c: torch.Tensor  # (N,) projected 3D centre, column px
+    v_c: torch.Tensor  # (N,) projected 3D centre, row px
+    alpha: torch.Tensor  # (N,) CHARM3R's alpha (eq. 4), the class prior included
+    v_b: torch.Tensor  # (N,) bottom-centre row px the ground depth is read at
+    v_b_loss: torch.Tensor  # (N,) the same row, in the graph the bottom-centre loss uses (model.alpha_grad)
+    z_geo: torch.Tensor  # (N,) f h3d / h2d, m
+    z_reg: torch.Tensor  # (N,) z_geo + the regressed residual, m
+    z_ground: torch.Tensor  # (N,) the ground branch's depth (Lemma 2 at v_b, each image's camera height), m
+    z: torch.Tensor  # (N,) the depth mode's depth, m
+    z_logvar: torch.Tensor  # (N,) log-variance of z
+    h_logvar: torch.Tensor  # (N,) log-variance of the 3D height
+    lv_reg: torch.Tensor  # (N,) log-variance of z_reg
+    lv_ground: torch.Tensor  # (N,) log-variance of z_ground
+
+    def tensors(self) -> list[torch.Tensor]:
+        return [getattr(self, f.name) for f in fields(self)]
+
+
+@dataclass
+class DetectorOutputs:
+    """:meth:`Detector.forward`'s outputs: the dense maps at stride 4 and the ROI outputs."""
+
+    heatmap: torch.Tensor  # (B, 3, H/4, W/4) class heatmap logits (Car, Pedestrian, Cyclist)
+    offset2d: torch.Tensor  # (B, 2, H/4, W/4) 2D centre's sub-cell offset, cells
+    size2d: torch.Tensor  # (B, 2, H/4, W/4) log of the 2D box width and height in cells
+    rois: RoiOutputs
 
 
 def check_cameras(images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Tensor) -> None:
@@ -150,7 +188,7 @@ class Detector(nn.Module):
         mantissa bits, 0.2 m at 50 m of depth, more than the depth errors this toolkit measures."""
         return torch.autocast(device_type=feat.device.type, enabled=False)
 
-    def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> dict:
+    def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> RoiOutputs:
         """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
         cfg = self.config
         if not bool(torch.isfinite(boxes).all()):  # roi_align crashes the process on NaN boxes
@@ -186,14 +224,17 @@ class Detector(nn.Module):
         z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
         lv_ground = out["alpha_logvar"][:, 0]
         lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_ground)
-        return {"offset3d": out["offset3d"], "size3d": out["size3d"], "u_c": u_c, "v_c": v_c, "dims_hwl": dims, "heading": out["heading"], "z": z, "z_logvar": lv,
-                "z_reg": z_geo + z_res, "z_geo": z_geo, "z_ground": z_ground, "h_logvar": out["h_logvar"][:, 0],
-                "lv_reg": lv_reg, "lv_ground": lv_ground, "alpha": alpha, "v_b": v_b, "v_b_loss": v_b_loss, "box2d": b}
+        return RoiOutputs(box2d=b, offset3d=out["offset3d"], size3d=out["size3d"], dims_hwl=dims, heading=out["heading"],
+                          u_c=u_c, v_c=v_c, alpha=alpha, v_b=v_b, v_b_loss=v_b_loss, z_geo=z_geo, z_reg=z_geo + z_res,
+                          z_ground=z_ground, z=z, z_logvar=lv, h_logvar=out["h_logvar"][:, 0], lv_reg=lv_reg,
+                          lv_ground=lv_ground)
 
-    def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> dict:
-        """Dense maps and per-ROI outputs. ``roi_cells (N, 2)`` = (batch, flat stride-4 cell): the ROIs
-        are the boxes the dense heads predict there (GUP's training ROIs; ``boxes`` is then unused);
-        otherwise ``boxes (N, 5)`` are the ROIs."""
+    def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> DetectorOutputs:
+        """Dense maps and per-ROI outputs (:class:`DetectorOutputs`). ``images (B, 3, H, W)``,
+        ``cls_idx (N,)``, ``K (B, 3, 3)``, ``cam_height_m (B,)`` metres. ``roi_cells (N, 2)`` =
+        (batch, flat stride-4 cell): the ROIs are the boxes the dense heads predict there (GUP's
+        training ROIs; ``boxes`` is then unused); otherwise ``boxes (N, 5)`` =
+        (batch, x1, y1, x2, y2) px are the ROIs."""
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
             feat = feat.float()
@@ -202,11 +243,11 @@ class Detector(nn.Module):
                 h_img, w_img = images.shape[-2:]
                 boxes = predicted_rois(out["offset2d"], out["size2d"], roi_cells[:, 0], roi_cells[:, 1],
                                        stride=self.roi.stride, image_wh=(w_img, h_img))
-            out["rois"] = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float())
-        return out
+            rois = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float())
+        return DetectorOutputs(heatmap=out["heatmap"], offset2d=out["offset2d"], size2d=out["size2d"], rois=rois)
 
     @torch.no_grad()
-    def heads_on(self, images, rois, cls_idx, K, cam_height_m) -> dict:
+    def heads_on(self, images, rois, cls_idx, K, cam_height_m) -> RoiOutputs:
         """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections); the
         arguments in :meth:`forward`'s order."""
         feat = self.forward_features(images, K, cam_height_m)
@@ -233,15 +274,15 @@ class Detector(nn.Module):
             batch = torch.arange(B, device=images.device).repeat_interleave(k).to(boxes.dtype)
             rois = torch.cat([batch[:, None], boxes.reshape(-1, 4)], dim=1)
             r = self.forward_head(feat, rois, cls.reshape(-1), K.float(), cam_height_m.float())
-            sigma = torch.exp(0.5 * r["z_logvar"])
+            sigma = torch.exp(0.5 * r.z_logvar)
             score = heat.reshape(-1) * torch.exp(-sigma)
-            alpha = decode_heading(r["heading"])
+            alpha = decode_heading(r.heading)
         out = []
         for b in range(B):
             sl = slice(b * k, (b + 1) * k)
             keep = score[sl] > score_threshold
             out.append({"cls": cls[b][keep], "score": score[sl][keep], "box2d": boxes[b][keep],
-                        "uv_c": torch.stack([r["u_c"][sl], r["v_c"][sl]], 1)[keep], "z": r["z"][sl][keep],
-                        "dims_hwl": r["dims_hwl"][sl][keep], "alpha": alpha[sl][keep],
-                        "z_reg": r["z_reg"][sl][keep], "z_ground": r["z_ground"][sl][keep]})
+                        "uv_c": torch.stack([r.u_c[sl], r.v_c[sl]], 1)[keep], "z": r.z[sl][keep],
+                        "dims_hwl": r.dims_hwl[sl][keep], "alpha": alpha[sl][keep],
+                        "z_reg": r.z_reg[sl][keep], "z_ground": r.z_ground[sl][keep]})
         return out

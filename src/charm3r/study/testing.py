@@ -28,7 +28,7 @@ class OfflineMerge(torch.nn.Module):
         rois = torch.cat([torch.cat([torch.full((len(d["score"]), 1), float(b), device=images.device), d["box2d"]], 1)
                           for b, d in enumerate(dets)])
         cls = torch.cat([d["cls"] for d in dets])
-        z2 = self.second.heads_on(images, rois, cls, K, cam_height_m)["z"] if len(cls) else torch.zeros(0, device=images.device)
+        z2 = self.second.heads_on(images, rois, cls, K, cam_height_m).z if len(cls) else torch.zeros(0, device=images.device)
         start = 0
         for d in dets:
             n = len(d["score"])

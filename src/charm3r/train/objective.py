@@ -60,28 +60,28 @@ def loss_terms(out: dict, batch: dict, *, stride: int = 4, branch_weight: float 
     The 3D-centre offset is learned relative to the ROI the heads saw (the predicted 2D box with
     GUP's ROIs), so ``u_c, v_c`` land on the projected GT 3D centre either way."""
     mask, index = batch["mask"], batch["index"]
-    r = out["rois"]
-    t = {"heatmap": focal_loss(out["heatmap"].float(), batch["heatmap"])}
+    r = out.rois
+    t = {"heatmap": focal_loss(out.heatmap.float(), batch["heatmap"])}
     if int(mask.sum()) == 0:
-        zero = out["heatmap"].sum() * 0 + sum(v.sum() * 0 for v in r.values())
+        zero = out.heatmap.sum() * 0 + sum(v.sum() * 0 for v in r.tensors())
         return t | {k: zero for k in TERMS[1:]}
-    t["offset2d"] = F.l1_loss(_at(out["offset2d"].float(), index, mask), batch["offset2d"][mask])
+    t["offset2d"] = F.l1_loss(_at(out.offset2d.float(), index, mask), batch["offset2d"][mask])
     size_cells = (batch["size2d"][mask] / stride).clamp(min=0.25)
-    t["size2d"] = F.l1_loss(_at(out["size2d"].float(), index, mask), torch.log(size_cells))
-    roi = r["box2d"].detach()
+    t["size2d"] = F.l1_loss(_at(out.size2d.float(), index, mask), torch.log(size_cells))
+    roi = r.box2d.detach()
     roi_size = (roi[:, 2:] - roi[:, :2]).clamp(min=1.0)
-    t["offset3d"] = F.l1_loss(r["offset3d"], (batch["center3d"][mask] - (roi[:, :2] + roi[:, 2:]) / 2) / roi_size)
+    t["offset3d"] = F.l1_loss(r.offset3d, (batch["center3d"][mask] - (roi[:, :2] + roi[:, 2:]) / 2) / roi_size)
     dims_gt = batch["dims_hwl"][mask]
-    t["size3d"] = (laplacian_aleatoric_loss(r["dims_hwl"][:, 0], dims_gt[:, 0], r["h_logvar"])
-                   + F.l1_loss(r["dims_hwl"][:, 1:], dims_gt[:, 1:]) * 2 / 3)
-    t["heading"] = heading_loss(r["heading"], batch["heading_bin"][mask], batch["heading_res"][mask])
+    t["size3d"] = (laplacian_aleatoric_loss(r.dims_hwl[:, 0], dims_gt[:, 0], r.h_logvar)
+                   + F.l1_loss(r.dims_hwl[:, 1:], dims_gt[:, 1:]) * 2 / 3)
+    t["heading"] = heading_loss(r.heading, batch["heading_bin"][mask], batch["heading_res"][mask])
     z_gt = batch["depth_m"][mask]
-    depth = laplacian_aleatoric_loss(r["z"], z_gt, r["z_logvar"])
+    depth = laplacian_aleatoric_loss(r.z, z_gt, r.z_logvar)
     if branch_weight > 0:
-        depth = depth + branch_weight * (laplacian_aleatoric_loss(r["z_reg"], z_gt, r["lv_reg"])
-                                         + laplacian_aleatoric_loss(r["z_ground"], z_gt, r["lv_ground"]))
+        depth = depth + branch_weight * (laplacian_aleatoric_loss(r.z_reg, z_gt, r.lv_reg)
+                                         + laplacian_aleatoric_loss(r.z_ground, z_gt, r.lv_ground))
     if bottom_weight > 0:
-        depth = depth + bottom_weight * F.l1_loss(r["v_b_loss"] / roi_size[:, 1], batch["bottom_v"][mask] / roi_size[:, 1])
+        depth = depth + bottom_weight * F.l1_loss(r.v_b_loss / roi_size[:, 1], batch["bottom_v"][mask] / roi_size[:, 1])
     t["depth"] = depth
     return t
 
