@@ -187,3 +187,24 @@ def test_alpha_grad_bottom_needs_the_bottom_term():
         config_from_dict({"model": {"alpha_grad": "bottom"}})
     assert config_from_dict({"model": {"alpha_grad": "bottom", "depth_mode": "regress"}}).model.alpha_grad == "bottom"
     assert config_from_dict({"model": {"alpha_grad": "bottom"}, "loss": {"bottom_weight": 1.0}}).loss.bottom_weight == 1.0
+
+
+@pytest.mark.parametrize("box_grad", [True, False])
+def test_ground_box_grad_decides_whether_the_ground_depth_trains_the_box(box_grad):
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
+                                       ground_box_grad=box_grad))
+    with torch.no_grad():
+        m.roi.out.bias.uniform_(-0.3, 0.3)
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    g_reg, = _grads(out.rois.z_reg.sum(), out.size2d)
+    assert g_reg.abs().sum() > 0  # z_geo = f h3d / h2d reaches the box either way
+    if box_grad:
+        assert _grads(out.rois.z_ground.sum(), out.size2d)[0].abs().sum() > 0
+    else:  # v_c, alpha and the box all detached: the fused loss trains nothing through the ground depth
+        assert not out.rois.z_ground.requires_grad
+    # the bottom-centre term never reaches the box with alpha_grad: bottom
+    bottom = loss_terms(out, b, bottom_weight=1.0)["depth"] - loss_terms(out, b)["depth"]
+    assert _grads(bottom, out.size2d)[0].abs().sum() == 0

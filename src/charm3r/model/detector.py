@@ -53,6 +53,12 @@ class DetectorConfig:
     trains the 2D box through the ground depth but not alpha. Inside the average the fused loss
     cannot tell a long regressed branch from a short ground branch; this anchors the ground branch
     on the geometry. The outputs are the same function of the weights either way.
+
+    ``ground_box_grad``: the depth loss reaches the predicted 2D box (its centre row and height)
+    through the ground depth too (the paper's graph). Off, the box learns from its own losses and
+    ``z_geo`` only, as in Source; with ``alpha_grad: bottom`` the ground branch then learns from
+    the bottom-centre term alone (measured: with it on, the fused loss bends the boxes to fit the
+    ground depth and AP2D falls).
     """
 
     backbone: str = "regnetx_002"
@@ -67,6 +73,7 @@ class DetectorConfig:
     ses_scales: tuple[float, ...] = (0.83, 1.0)
     alpha_init: str = "labels"
     alpha_grad: str = "depth"
+    ground_box_grad: bool = True
 
     def __post_init__(self):
         if self.alpha_grad not in ("depth", "bottom"):
@@ -214,11 +221,13 @@ class Detector(nn.Module):
         lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
         v_c_ground = v_c.detach() if cfg.ground_stop_grad else v_c
         alpha = out["alpha"][:, 0] + self.alpha_prior[cls_idx]
+        cv_g, h2d_g = (cv, h2d) if cfg.ground_box_grad else (cv.detach(), h2d.detach())
         if cfg.alpha_grad == "bottom":
-            v_b = bottom_centre_v(v_c_ground, cv, h2d, alpha.detach(), mode=cfg.alpha_mode)
+            v_b = bottom_centre_v(v_c_ground, cv_g, h2d_g, alpha.detach(), mode=cfg.alpha_mode)
             v_b_loss = bottom_centre_v(v_c.detach(), cv.detach(), h2d.detach(), alpha, mode=cfg.alpha_mode)
         else:
-            v_b = v_b_loss = bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
+            v_b = bottom_centre_v(v_c_ground, cv_g, h2d_g, alpha, mode=cfg.alpha_mode)
+            v_b_loss = v_b if cfg.ground_box_grad else bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
         z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
         mode = depth_mode(cfg.depth_mode)
         z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
