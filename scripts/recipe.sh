@@ -15,16 +15,17 @@ $BIN/charm3r generate --out $DATA --train-scenes 500 --val-scenes 200 --frames-p
     --val-frames-per-scene 1 --train-heights 0 --val-heights all --workers 2 --seed 0 --quiet
 
 # name: overrides of configs/cpu-gup.yaml. The final CHARM3R is the config plus the bottom-centre
-# term (ours) with alpha learning from it alone; every other row adds or removes one thing from
+# term (ours) with alpha learning from it alone and the ground depth kept off the 2D box; every
+# other row adds or removes one thing from
 # `source` or `charm3r`.
-FINAL="--set loss.bottom_weight=1.0 --set model.alpha_grad=bottom"
+FINAL="--set loss.bottom_weight=1.0 --set model.alpha_grad=bottom --set model.ground_box_grad=false"
 declare -A RUN=(
   [source]="--set model.depth_mode=regress"
   [charm3r]="$FINAL"
   [no_bottom_loss]=""
   [alpha_grad_depth]="--set loss.bottom_weight=1.0"
   [alpha_zero_init]="$FINAL --set model.alpha_init=zero"
-  [ground_detached]="$FINAL --set model.ground_box_grad=false"
+  [ground_box_grad]="--set loss.bottom_weight=1.0 --set model.alpha_grad=bottom"
   [gt_rois]="--set model.depth_mode=regress --set train.rois=gt"
   [scratch]="--set model.depth_mode=regress --set model.backbone_weights=null"
   [htl_gup]="--set model.depth_mode=regress --set loss.htl=true --set loss.htl_window=3"
@@ -32,7 +33,7 @@ declare -A RUN=(
   [filter_after]="--set model.depth_mode=regress --set targets.filter_on=augmented"
   [frames_320]="--set model.depth_mode=regress --set data.root=data/recipe-320 --set optim.epochs=47 --set optim.warmup_epochs=16 --set optim.lr_steps=[31] --set train.snapshot_every_steps=0"
 )
-NAMES=(source charm3r no_bottom_loss alpha_grad_depth ground_detached alpha_zero_init gt_rois scratch htl_old frames_320 htl_gup filter_after)
+NAMES=(source charm3r no_bottom_loss alpha_grad_depth ground_box_grad alpha_zero_init gt_rois scratch htl_old frames_320 htl_gup filter_after)
 ORDER=("${NAMES[@]}")
 [ $# -gt 0 ] && ORDER=("$@")
 
