@@ -86,7 +86,6 @@ def _cmd_test(args) -> int:
     dev = resolve_device(args.device)
     model, cfg = model_from_checkpoint(args.checkpoint, device=dev)
     ds = MultiHeightDataset(args.data, split=args.split, dh_inches=args.height, base_height_m=cfg.data.base_height_m)
-    ds.require_labels("nothing to test against")
     doc = run_test(model, ds, out, input_wh=cfg.data.input_wh, device=dev, batch_size=cfg.test.batch_size,
                    topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
                    branches=cfg.model.depth_mode in FUSED_DEPTH_MODES, metric=args.metric, iou=args.iou,

@@ -43,12 +43,12 @@ def check_number(name: str, value, *, gt=None, ge=None, le=None) -> None:
     """A :class:`ConfigError` unless ``value`` is finite (where not None) and within the bounds:
     ``> gt``, ``>= ge``, ``<= le``. For configs' ``__post_init__``."""
     import math
+    import operator
 
     if value is None:
         return
-    bounds = [f"> {gt}" for _ in [gt] if gt is not None] + [f">= {ge}" for _ in [ge] if ge is not None] \
-        + [f"<= {le}" for _ in [le] if le is not None]
-    ok = math.isfinite(value) and (gt is None or value > gt) and (ge is None or value >= ge) \
-        and (le is None or value <= le)
-    if not ok:
+    rules = [(op, bound) for op, bound in ((">", gt), (">=", ge), ("<=", le)) if bound is not None]
+    holds = {">": operator.gt, ">=": operator.ge, "<=": operator.le}
+    if not (math.isfinite(value) and all(holds[op](value, bound) for op, bound in rules)):
+        bounds = [f"{op} {bound}" for op, bound in rules]
         raise ConfigError(f"{name} must be {' and '.join(bounds) or 'finite'}, got {value!r}")

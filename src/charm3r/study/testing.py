@@ -63,7 +63,7 @@ def evaluate_checkpoint(checkpoint, data_root, dh_inches: int, out_dir=None, *, 
         other = merge_with if isinstance(merge_with, torch.nn.Module) else model_from_checkpoint(merge_with, device=dev)[0]
         detector = OfflineMerge(model, other)
     ds = MultiHeightDataset(data_root, split=split, dh_inches=dh_inches, base_height_m=cfg.data.base_height_m)
-    ds.restricted(frame_ids=frame_ids, max_frames=max_frames).require_labels("nothing to test against")
+    ds.restricted(frame_ids=frame_ids, max_frames=max_frames)  # run_test checks its labels
     return run_test(detector, ds, out_dir, input_wh=cfg.data.input_wh, device=dev,
                     batch_size=batch_size or cfg.test.batch_size, topk=cfg.test.topk,
                     score_threshold=cfg.test.score_threshold,
