@@ -3,6 +3,8 @@
 # final Source and CHARM3R of configs/cpu-gup.yaml and one run per fix, each at the same budget
 # (3 epochs of 5,000 frames, batch 8: 15,000 images), then the table and Source's learning curve.
 # Every step is resumable: run it again after an interruption and it goes on where it stopped.
+# The table keeps the rows of models no longer here (`compare --keep-rows`), so trainings may land
+# over several sessions; a row is replaced when its model is trained again.
 # About 38 min a training on a 2-core CPU. `scripts/recipe.sh NAME ...` runs only those trainings.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -51,5 +53,8 @@ models=()
 for name in "${NAMES[@]}"; do
   [ -f $RUNS/$name/model.pt ] && models+=("$name=$RUNS/$name/model.pt")
 done
-$BIN/charm3r compare "${models[@]}" --data $DATA --height 0 --out docs/results/recipe/dh0.csv --work $RUNS/tests --quiet
-$BIN/charm3r curve $RUNS/source --data $DATA --height 0 --out docs/results/recipe/curve_source.csv --quiet
+$BIN/charm3r compare "${models[@]}" --data $DATA --height 0 --out docs/results/recipe/dh0.csv --work $RUNS/tests \
+    --keep-rows --quiet
+if [ -f $RUNS/source/model.pt ]; then
+  $BIN/charm3r curve $RUNS/source --data $DATA --height 0 --out docs/results/recipe/curve_source.csv --quiet
+fi

@@ -133,7 +133,20 @@ def test_learning_curve_and_compare_on_a_tiny_run(small_dataset, tmp_path):
     again = compare_models(named, root, tmp_path / "dh0.csv", tmp_path / "work", progress=False)
     assert again[0]["ap3d_70"] == "3.00"  # reused: same checkpoint, same validation frames
     assert (tmp_path / "work" / "a" / "key.json").read_text() == key
+    # keep_rows: b's old row stays in its place, a is re-measured, c goes last
+    table_csv = tmp_path / "dh0.csv"
+    table_csv.write_text(table_csv.read_text().replace("\nb,", "\nb_old,", 1))
+    kept = compare_models(parse_named([f"c={final}", f"a={final}"]), root, table_csv, tmp_path / "work",
+                          progress=False, keep_rows=True)
+    assert [r["model"] for r in kept] == ["a", "b_old", "c"]
+    assert kept[1] == table[1] | {"model": "b_old"}
+    assert table_csv.read_text().splitlines()[1:] == [",".join(r[c] for c in r) for r in kept]
     from charm3r.errors import ConfigError
+
+    table_csv.write_text("name,ap\nx,1\n")
+    with pytest.raises(ConfigError, match="dh0.csv: header"):
+        compare_models(named[:1], root, table_csv, tmp_path / "work", progress=False, keep_rows=True)
+    assert table_csv.read_text() == "name,ap\nx,1\n"  # refused before anything is written
 
     with pytest.raises(ConfigError, match="given twice"):
         parse_named([f"a={final}", f"a={final}"])

@@ -150,7 +150,7 @@ def _cmd_compare(args) -> int:
     from .study.recipe import compare_models, parse_named
 
     rows = compare_models(parse_named(args.models), args.data, args.out, args.work, dh_inches=args.height,
-                          device=args.device, progress=not args.quiet)
+                          device=args.device, progress=not args.quiet, keep_rows=args.keep_rows)
     _print_rows(rows)
     print(f"{args.out}", file=sys.stderr)
     return 0
@@ -286,6 +286,8 @@ def _add_compare(sub) -> None:
     co.add_argument("--height", type=int, default=0, help="height change in inches (default 0)")
     co.add_argument("--out", required=True, help="CSV to write, e.g. docs/results/recipe/dh0.csv")
     co.add_argument("--work", default="runs/compare", help="where each test's predictions are kept (reused)")
+    co.add_argument("--keep-rows", action="store_true",
+                    help="keep the rows already in --out of models not given here (replace the given ones)")
     co.add_argument("--device", default="auto")
     co.add_argument("--quiet", action="store_true")
     co.set_defaults(func=_cmd_compare)

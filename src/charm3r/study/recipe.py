@@ -147,14 +147,31 @@ def parse_named(items: list[str]) -> list[tuple[str, Path]]:
     return out
 
 
+def _read_table(path: Path) -> list[dict]:
+    """The rows of an existing recipe table, refused unless its header is ``TABLE_COLUMNS``."""
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != TABLE_COLUMNS:
+            raise ConfigError(f"{path}: header {reader.fieldnames} is not {list(TABLE_COLUMNS)}; "
+                              "cannot keep its rows")
+        return list(reader)
+
+
 def compare_models(named: list[tuple[str, Path]], data_root, out_csv, work_dir, *, dh_inches: int = 0,
-                   device: str = "auto", progress: bool = True) -> list[dict]:
+                   device: str = "auto", progress: bool = True, keep_rows: bool = False) -> list[dict]:
     """Test each named checkpoint at ``dh_inches``; write ``out_csv`` (``TABLE_COLUMNS``), rows in
-    the given order; each test's predictions and metrics are kept under ``work_dir/NAME``."""
+    the given order; each test's predictions and metrics are kept under ``work_dir/NAME``.
+
+    With ``keep_rows`` the rows already in ``out_csv`` of models not named here stay, in their
+    place, and a named model's row replaces its old one (new names go last): a table whose
+    trainings land over several sessions, each row measured when its model was here.
+    """
     out = Path(out_csv)
-    rows = []
+    old = _read_table(out) if keep_rows and out.is_file() else []  # a bad table is refused before any test
+    measured = {}
     for name, ckpt in named:
         doc = _tested(ckpt, data_root, dh_inches, Path(work_dir) / name, device=device, progress=progress)
-        rows.append({"model": name, **row_of(doc)})
+        measured[name] = {"model": name, **row_of(doc)}
+    rows = [measured.pop(r["model"], r) for r in old] + list(measured.values())
     _write_csv(out, TABLE_COLUMNS, rows)
     return rows
