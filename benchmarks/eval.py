@@ -1,18 +1,32 @@
-"""KITTI evaluation speed: full AP40 (2D, BEV, 3D, AOS; Car, Pedestrian, Cyclist; 3 difficulties).
+"""KITTI evaluation speed, as a user meets it: ``charm3r evaluate`` as a whole process.
 
-Run: .venv/bin/python benchmarks/eval.py [--frames 5000]
-Generates frames with about 15 ground truths and 12 predictions each (all three classes, varied
-size, occlusion and truncation; predictions are noisy copies of most objects plus false positives),
-then times ``charm3r.eval.evaluate``. "cold" includes loading numba's compiled kernels from its
-cache (or compiling them, the first time ever); "warm" is a second call in the same process.
-Target: under 6 s on a 2-core laptop (the C++ devkit takes about 130 s).
+Run: .venv/bin/python benchmarks/eval.py [--frames 5000] [--runs 3]
+
+Writes frames with about 15 ground truths and 12 predictions each (all three classes, varied size,
+occlusion and truncation; predictions are noisy copies of most objects plus false positives) as
+label folders, then times ``charm3r evaluate --gt GT --pred PRED`` (full AP40 table: 2D, BEV, 3D,
+AOS; Car, Pedestrian, Cyclist; 3 difficulties; and the MDE), each a new process:
+- "first run after install": a fresh numba cache that ``python -m charm3r.eval.compile`` (what
+  ``make`` runs after installing) has filled, then one evaluation;
+- "no compiled cache": a fresh, empty numba cache, so the process compiles every kernel (a first
+  run had the install step been skipped);
+- "warm": the median of ``--runs`` more runs.
+It also prints the library call (``charm3r.eval.evaluate``) in this process, warm.
+Targets (issue "Speed where users wait"): <= 1.6 s warm and <= 3 s first run after install, on
+5,000 frames; the official C++ devkit took 82.7 s and 131 s on this case here.
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -56,24 +70,44 @@ def make_frames(n_frames: int, seed: int = 0):
     return gts, dts
 
 
+def _timed(cmd, env) -> float:
+    t0 = time.perf_counter()
+    subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
+    return time.perf_counter() - t0
+
+
 def main():
-    ap = argparse.ArgumentParser(description=__doc__)
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=5000)
+    ap.add_argument("--runs", type=int, default=3, help="warm runs (the median is printed)")
     args = ap.parse_args()
     gts, dts = make_frames(args.frames)
     n_gt, n_dt = sum(map(len, gts)), sum(map(len, dts))
     print(f"{args.frames} frames, {n_gt / args.frames:.1f} GT and {n_dt / args.frames:.1f} predictions per frame")
+    from charm3r.data.kitti import write_label_folder
     from charm3r.eval import evaluate
 
-    t0 = time.perf_counter()
-    doc = evaluate(gts, dts)
-    t1 = time.perf_counter()
+    exe = str(Path(sys.executable).with_name("charm3r"))
+    with tempfile.TemporaryDirectory() as tmp:
+        gt_dir, pred_dir = Path(tmp) / "gt", Path(tmp) / "pred"
+        write_label_folder(gt_dir, [(f"{i:06d}", g) for i, g in enumerate(gts)])
+        write_label_folder(pred_dir, [(f"{i:06d}", d) for i, d in enumerate(dts)])
+        cmd = [exe, "evaluate", "--gt", str(gt_dir), "--pred", str(pred_dir)]
+        installed = dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "cache-installed"))
+        subprocess.run([sys.executable, "-m", "charm3r.eval.compile"], env=installed, check=True,
+                       stdout=subprocess.DEVNULL)
+        first = _timed(cmd, installed)
+        bare = _timed(cmd, dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "cache-empty")))
+        warm = statistics.median(_timed(cmd, installed) for _ in range(args.runs))
+        table = subprocess.run(cmd, env=installed, check=True, capture_output=True, text=True).stdout
+        print("\n".join(table.splitlines()[1:6]))  # Car's rows
     evaluate(gts, dts)
-    t2 = time.perf_counter()
-    r = doc["results"]
-    print(f"Car AP40 moderate: 2D {r['Car']['2d']['moderate']:.2f}  BEV {r['Car']['bev']['moderate']:.2f}  "
-          f"3D {r['Car']['3d']['moderate']:.2f}  AOS {r['Car']['aos']['moderate']:.2f}")
-    print(f"evaluate, cold: {t1 - t0:.2f} s   warm: {t2 - t1:.2f} s")
+    t0 = time.perf_counter()
+    evaluate(gts, dts)
+    lib = time.perf_counter() - t0
+    print(f"charm3r evaluate (whole process): first run after install {first:.2f} s, "
+          f"no compiled cache {bare:.2f} s, warm {warm:.2f} s (median of {args.runs})")
+    print(f"charm3r.eval.evaluate in this process, warm: {lib:.2f} s")
 
 
 if __name__ == "__main__":

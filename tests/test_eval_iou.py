@@ -92,3 +92,17 @@ def test_box2d_overlap_criteria():
     assert box2d_overlap(a, b)[0, 0] == pytest.approx(50 / 150)
     assert box2d_overlap(a, b, criterion=0)[0, 0] == pytest.approx(0.5)
     assert box2d_overlap(a, np.array([[0.0, 0.0, 20.0, 20.0]]), criterion=1)[0, 0] == pytest.approx(0.25)
+
+
+def test_nested_rotated_and_degenerate_boxes():
+    # a 1x1 square turned 30 degrees well inside a 4x4 one: the whole small square, either way round
+    big = np.array([[0.0, 0.0, 4.0, 4.0, 0.0]])
+    small = np.array([[0.3, -0.2, 1.0, 1.0, math.pi / 6]])
+    assert bev_intersection(big, small)[0, 0] == pytest.approx(1.0, abs=1e-12)
+    assert bev_intersection(small, big)[0, 0] == pytest.approx(1.0, abs=1e-12)
+    # a box of zero width has no area and overlaps nothing
+    flat = np.array([[0.0, 0.0, 2.0, 0.0, 0.4]])
+    assert bev_intersection(big, flat)[0, 0] == 0.0 and bev_intersection(flat, big)[0, 0] == 0.0
+    # a corner of one square just touching the other's edge: zero area
+    diamond = np.array([[2.0 + math.sqrt(0.5), 0.0, 1.0, 1.0, math.pi / 4]])
+    assert bev_intersection(big, diamond)[0, 0] == pytest.approx(0.0, abs=1e-12)

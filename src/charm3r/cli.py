@@ -50,9 +50,9 @@ def _cmd_show(args) -> int:
 def _cmd_evaluate(args) -> int:
     from ._io import atomic_write_json
     from .eval import evaluate, format_table
-    from .eval.io import load_label_dirs
+    from .eval.io import load_label_boxes
 
-    ids, gt, pred, missing = load_label_dirs(args.gt, args.pred, split_file=args.split)
+    ids, gt, pred, missing = load_label_boxes(args.gt, args.pred, split_file=args.split)
     doc = evaluate(gt, pred, metric=args.metric, iou=args.iou)
     doc["frames"] = len(ids)
     doc["frames_without_predictions"] = missing

@@ -9,6 +9,8 @@ def evaluate(gt_frames, pred_frames, *, metric: str = "ap40", iou="strict", clas
              evaluator: KittiEvaluator | None = None) -> dict:
     """The ``charm3r evaluate --json`` document: ``{"metric", "iou", "results", "mde"}``.
 
+    Frames: per frame a list of objects, or a :class:`~.kitti_ap.BoxSet` (``eval.io.load_label_boxes``).
+
     ``evaluator``: a :class:`KittiEvaluator` already built on these frames (its IoUs are reused)."""
     ev = evaluator if evaluator is not None else KittiEvaluator(gt_frames, pred_frames)
     return {"metric": metric, "iou": iou if isinstance(iou, str) else "custom",

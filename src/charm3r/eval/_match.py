@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 NO_DETECTION = -10000000.0
 
@@ -97,11 +97,13 @@ def _frame(f, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_al
 
 @njit(cache=True)
 def _buffers(n_frames, gt_off, dt_off):
-    """Per-frame scratch: detection flags sized for the largest frame, and room for every TP score."""
+    """Per-frame scratch: detection flags sized for the largest frame, and room for every TP score
+    (or for one frame's detection scores)."""
     max_dt = 1
     for f in range(n_frames):
         max_dt = max(max_dt, dt_off[f + 1] - dt_off[f])
-    return np.zeros(max_dt, dtype=np.bool_), np.zeros(max_dt, dtype=np.bool_), np.empty(gt_off[n_frames] + 1)
+    return (np.zeros(max_dt, dtype=np.bool_), np.zeros(max_dt, dtype=np.bool_),
+            np.empty(max(gt_off[n_frames], max_dt) + 1))
 
 
 @njit(cache=True)
@@ -134,23 +136,53 @@ def get_thresholds(scores, num_gt, num_sample_pts=41):
     return out[:k]
 
 
-@njit(cache=True)
+@njit(cache=True, parallel=True)
 def precision_recall(n_frames, thresholds, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha,
                      dt_alpha, dt_box, dc_box, dc_off, min_overlap, compute_aos):
-    """Pass 2: ``(T, 4)`` sums of tp, fp, fn, similarity at each threshold."""
+    """Pass 2: ``(T, 4)`` sums of tp, fp, fn, similarity at each threshold.
+
+    A frame's matching depends on the threshold only through which of its detections of this
+    class pass it. The thresholds fall, so that set only grows: where no detection of the frame
+    lies between two thresholds, the frame's counts are those of the previous threshold and are
+    reused instead of matched again. Frames are matched in parallel; their counts are then summed
+    in frame order, as the devkit sums them.
+    """
     T = len(thresholds)
+    per_frame = np.zeros((n_frames, T, 4))
+    for f in prange(n_frames):
+        nd = dt_off[f + 1] - dt_off[f]
+        if nd > 0 or gt_off[f + 1] > gt_off[f]:
+            assigned = np.zeros(max(nd, 1), dtype=np.bool_)
+            ign_thr = np.zeros(max(nd, 1), dtype=np.bool_)
+            scratch = np.empty(nd + gt_off[f + 1] - gt_off[f] + 1)
+            n_cand = 0  # the frame's detections of this class, scores from high to low
+            for j in range(dt_off[f], dt_off[f + 1]):
+                if ign_dt[j] != -1:
+                    scratch[n_cand] = score[j]
+                    n_cand += 1
+            cand = np.sort(scratch[:n_cand])[::-1]
+            passing = -1  # how many of them passed the previous threshold
+            n_pass = 0
+            tp, fp, fn, sim = 0, 0, 0, -1.0
+            for t in range(T):
+                while n_pass < n_cand and cand[n_pass] >= thresholds[t]:
+                    n_pass += 1
+                if n_pass != passing:
+                    tp, fp, fn, sim, _ = _frame(f, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha,
+                                                dt_alpha, dt_box, dc_box, dc_off, min_overlap, thresholds[t], True,
+                                                compute_aos, assigned, ign_thr, scratch, 0)
+                    passing = n_pass
+                per_frame[f, t, 0] = tp
+                per_frame[f, t, 1] = fp
+                per_frame[f, t, 2] = fn
+                per_frame[f, t, 3] = sim
     pr = np.zeros((T, 4))
-    assigned, ign_thr, scratch = _buffers(n_frames, gt_off, dt_off)
     for f in range(n_frames):
-        if gt_off[f + 1] == gt_off[f] and dt_off[f + 1] == dt_off[f]:
-            continue
-        for t in range(T):
-            tp, fp, fn, sim, _ = _frame(f, ov, ov_off, gt_off, dt_off, ign_gt, ign_dt, score, gt_alpha, dt_alpha,
-                                        dt_box, dc_box, dc_off, min_overlap, thresholds[t], True, compute_aos,
-                                        assigned, ign_thr, scratch, 0)
-            pr[t, 0] += tp
-            pr[t, 1] += fp
-            pr[t, 2] += fn
-            if sim != -1.0:
-                pr[t, 3] += sim
+        if dt_off[f + 1] > dt_off[f] or gt_off[f + 1] > gt_off[f]:
+            for t in range(T):
+                pr[t, 0] += per_frame[f, t, 0]
+                pr[t, 1] += per_frame[f, t, 1]
+                pr[t, 2] += per_frame[f, t, 2]
+                if per_frame[f, t, 3] != -1.0:
+                    pr[t, 3] += per_frame[f, t, 3]
     return pr

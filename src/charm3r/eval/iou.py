@@ -3,17 +3,20 @@
 BEV boxes are ``(x, z, l, w, ry)`` in the KITTI camera frame (the footprint of
 :func:`charm3r.geometry.box3d_corners`); 3D boxes are ``(x, y, z, h, w, l, ry)`` with (x, y, z) the
 bottom centre and y down. The rotated intersection is the exact area of the intersection polygon of
-two rectangles: the corners of each inside the other plus the edge crossings, ordered by angle and
-summed with the shoelace formula, vectorised over all candidate pairs. Pairs whose circumscribed
-circles do not touch are skipped (their overlap is exactly 0).
+two rectangles: one rectangle clipped by the four edge lines of the other (Sutherland-Hodgman) and
+summed with the shoelace formula, one pair at a time in a numba kernel. Pairs whose circumscribed
+circles do not touch are skipped (their overlap is exactly 0). The tests hold the areas to
+shapely's.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 _SIGNS = np.array([[0.5, 0.5], [0.5, -0.5], [-0.5, -0.5], [-0.5, 0.5]])
-_EPS = 1e-9
 
 
 def bev_corners(boxes: np.ndarray) -> np.ndarray:
@@ -27,62 +30,81 @@ def bev_corners(boxes: np.ndarray) -> np.ndarray:
     return np.stack([cx, cz], axis=-1)
 
 
-def _inside(points: np.ndarray, quads: np.ndarray) -> np.ndarray:
-    """``points (P, K, 2)`` inside convex ``quads (P, 4, 2)`` (boundary included) -> ``(P, K)``."""
-    e0 = quads
-    e1 = np.roll(quads, -1, axis=1)
-    edge = e1 - e0  # (P, 4, 2)
-    rel = points[:, :, None, :] - e0[:, None, :, :]  # (P, K, 4, 2)
-    cross = edge[:, None, :, 0] * rel[..., 1] - edge[:, None, :, 1] * rel[..., 0]
-    scale = np.abs(edge).max(axis=-1).max(axis=-1)[:, None, None] + 1.0
-    tol = _EPS * scale
-    return (cross >= -tol).all(axis=-1) | (cross <= tol).all(axis=-1)
+@njit(cache=True)
+def _corners(box, out):
+    """One BEV box's corners into ``out (4, 2)``, as :func:`bev_corners`."""
+    c, s = math.cos(box[4]), math.sin(box[4])
+    for k in range(4):
+        dx = _SIGNS[k, 0] * box[2]
+        dz = _SIGNS[k, 1] * box[3]
+        out[k, 0] = c * dx + s * dz + box[0]
+        out[k, 1] = -s * dx + c * dz + box[1]
 
 
-def _pair_intersection_area(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Exact intersection areas of convex quads ``a, b (P, 4, 2)``, pairwise along P."""
-    P = a.shape[0]
-    if P == 0:
-        return np.zeros(0)
-    a0, a1 = a, np.roll(a, -1, axis=1)
-    b0, b1 = b, np.roll(b, -1, axis=1)
-    da = (a1 - a0)[:, :, None, :]  # (P, 4, 1, 2)
-    db = (b1 - b0)[:, None, :, :]  # (P, 1, 4, 2)
-    diff = b0[:, None, :, :] - a0[:, :, None, :]  # (P, 4, 4, 2)
-    den = da[..., 0] * db[..., 1] - da[..., 1] * db[..., 0]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = (diff[..., 0] * db[..., 1] - diff[..., 1] * db[..., 0]) / den
-        u = (diff[..., 0] * da[..., 1] - diff[..., 1] * da[..., 0]) / den
-    ok_x = (np.abs(den) > 1e-12) & (t >= -_EPS) & (t <= 1 + _EPS) & (u >= -_EPS) & (u <= 1 + _EPS)
-    t = np.where(ok_x, t, 0.0)
-    cross_pts = a0[:, :, None, :] + t[..., None] * da  # (P, 4, 4, 2)
-    pts = np.concatenate([a, b, cross_pts.reshape(P, 16, 2)], axis=1)  # (P, 24, 2)
-    valid = np.concatenate([_inside(a, b), _inside(b, a), ok_x.reshape(P, 16)], axis=1)
-    pts = np.where(valid[..., None], pts, 0.0)
-    n = valid.sum(axis=1)
-    centre = pts.sum(axis=1) / np.maximum(n, 1)[:, None]
-    rel = pts - centre[:, None, :]
-    ang = np.where(valid, np.arctan2(rel[..., 1], rel[..., 0]), np.inf)
-    order = np.argsort(ang, axis=1, kind="stable")
-    pts = np.take_along_axis(pts, order[..., None], axis=1)
-    valid = np.take_along_axis(valid, order, axis=1)
-    # invalid slots (sorted last) repeat the first point: they add zero to the shoelace sum
-    pts = np.where(valid[..., None], pts, pts[:, :1, :])
-    nxt = np.roll(pts, -1, axis=1)
-    area = 0.5 * np.abs((pts[..., 0] * nxt[..., 1] - nxt[..., 0] * pts[..., 1]).sum(axis=1))
-    return np.where(n >= 3, area, 0.0)
+@njit(cache=True)
+def _clipped_area(a, b, poly, nxt):
+    """Area of the convex quad ``a`` clipped by the edge lines of the convex quad ``b`` (both
+    ``(4, 2)``, either winding); ``poly`` and ``nxt`` are ``(16, 2)`` scratch."""
+    wind = 0.0  # twice b's signed area: its sign says which side of each edge is inside
+    for k in range(4):
+        m = (k + 1) % 4
+        wind += b[k, 0] * b[m, 1] - b[m, 0] * b[k, 1]
+    if wind == 0.0:
+        return 0.0
+    sign = 1.0 if wind > 0 else -1.0
+    tol = 1e-12 * (abs(wind) + 1.0)
+    n = 4
+    for k in range(4):
+        poly[k, 0], poly[k, 1] = a[k, 0], a[k, 1]
+    for e in range(4):
+        ex0, ez0 = b[e, 0], b[e, 1]
+        dx, dz = b[(e + 1) % 4, 0] - ex0, b[(e + 1) % 4, 1] - ez0
+        m = 0
+        for k in range(n):
+            px, pz = poly[k, 0], poly[k, 1]
+            qx, qz = poly[(k + 1) % n, 0], poly[(k + 1) % n, 1]
+            sp = sign * (dx * (pz - ez0) - dz * (px - ex0))
+            sq = sign * (dx * (qz - ez0) - dz * (qx - ex0))
+            if sp >= -tol:
+                nxt[m, 0], nxt[m, 1] = px, pz
+                m += 1
+            if (sp >= -tol) != (sq >= -tol) and abs(sp - sq) > 0.0:  # the edge crosses the line
+                t = sp / (sp - sq)
+                nxt[m, 0], nxt[m, 1] = px + t * (qx - px), pz + t * (qz - pz)
+                m += 1
+        n = m
+        if n < 3:
+            return 0.0
+        for k in range(n):
+            poly[k, 0], poly[k, 1] = nxt[k, 0], nxt[k, 1]
+    area = 0.0
+    for k in range(n):
+        m = (k + 1) % n
+        area += poly[k, 0] * poly[m, 1] - poly[m, 0] * poly[k, 1]
+    return 0.5 * abs(area)
 
 
-def bev_intersection_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray, *, chunk: int = 65536) -> np.ndarray:
+@njit(cache=True)
+def _intersections(a, b, pairs):
+    """``(len(pairs),)`` BEV intersection areas of rows ``pairs`` of the ``(P, 5)`` boxes ``a, b``."""
+    out = np.zeros(len(pairs))
+    ca, cb = np.empty((4, 2)), np.empty((4, 2))
+    poly, nxt = np.empty((16, 2)), np.empty((16, 2))
+    for k in range(len(pairs)):
+        _corners(a[pairs[k]], ca)
+        _corners(b[pairs[k]], cb)
+        out[k] = _clipped_area(ca, cb, poly, nxt)
+    return out
+
+
+def bev_intersection_pairs(boxes_a: np.ndarray, boxes_b: np.ndarray) -> np.ndarray:
     """``(P,)`` exact intersection areas (m^2) of BEV boxes paired row by row, ``(P, 5)`` each."""
-    a = np.asarray(boxes_a, dtype=np.float64).reshape(-1, 5)
-    b = np.asarray(boxes_b, dtype=np.float64).reshape(-1, 5)
+    a = np.ascontiguousarray(boxes_a, dtype=np.float64).reshape(-1, 5)
+    b = np.ascontiguousarray(boxes_b, dtype=np.float64).reshape(-1, 5)
     out = np.zeros(len(a))
     reach = 0.5 * (np.hypot(a[:, 2], a[:, 3]) + np.hypot(b[:, 2], b[:, 3]))
     near = np.nonzero((a[:, 0] - b[:, 0]) ** 2 + (a[:, 1] - b[:, 1]) ** 2 <= reach ** 2)[0]
-    for s in range(0, len(near), chunk):
-        k = near[s:s + chunk]
-        out[k] = _pair_intersection_area(bev_corners(a[k]), bev_corners(b[k]))
+    out[near] = _intersections(a, b, near)
     return out
 
 

@@ -11,6 +11,7 @@ recall positions). Class names other than those play no part, as in the devkit.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +98,29 @@ class BoxSet:
                    rotation_y=arr(lambda o: o.rotation_y),
                    score=arr(lambda o: 1.0 if o.score is None else o.score))
 
+    def to_frames(self, *, scores: bool = True) -> list[list[Object3D]]:
+        """Back to one list of objects per frame (``scores=False``: ground truth, no score)."""
+        objs = [Object3D(str(self.cls[k]), float(self.truncated[k]), int(self.occluded[k]), float(self.alpha[k]),
+                         self.box2d[k], self.dims_hwl[k], self.location[k], float(self.rotation_y[k]),
+                         float(self.score[k]) if scores else None) for k in range(len(self))]
+        return [objs[a:b] for a, b in zip(self.offsets[:-1], self.offsets[1:])]
+
+    @classmethod
+    def of(cls, frames) -> "BoxSet":
+        """``frames`` as a BoxSet: one already is, a list of per-frame object lists is converted."""
+        return frames if isinstance(frames, BoxSet) else cls.from_frames(frames)
+
+    def subset(self, keep: np.ndarray) -> "BoxSet":
+        """The rows where ``keep`` (a bool mask) holds, frame by frame, in order."""
+        frame = np.repeat(np.arange(self.n_frames), np.diff(self.offsets))
+        offsets = np.zeros_like(self.offsets)
+        offsets[1:] = np.cumsum(np.bincount(frame[keep], minlength=self.n_frames))
+        return BoxSet(offsets, *(getattr(self, f.name)[keep] for f in dataclasses.fields(self)[1:]))
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.offsets) - 1
+
     def __len__(self) -> int:
         return len(self.cls)
 
@@ -129,21 +153,36 @@ class KittiEvaluator:
     """Holds one dataset's ground truth and detections with their overlaps, and computes AP.
 
     Args:
-        gt_frames: per frame, the ground-truth objects (any class names; DontCare used as such).
-        dt_frames: per frame (same order), the detections with scores.
+        gt_frames: per frame, the ground-truth objects (any class names; DontCare used as such),
+            or a :class:`BoxSet` of them.
+        dt_frames: per frame (same order), the detections with scores, or a :class:`BoxSet`.
     """
 
-    def __init__(self, gt_frames: list[list[Object3D]], dt_frames: list[list[Object3D]]):
-        if len(gt_frames) != len(dt_frames):
-            raise ConfigError(f"{len(gt_frames)} ground-truth frames but {len(dt_frames)} detection frames")
-        self.n_frames = len(gt_frames)
-        self.gt, self.dt = BoxSet.from_frames(gt_frames), BoxSet.from_frames(dt_frames)
+    def __init__(self, gt_frames: list[list[Object3D]] | BoxSet, dt_frames: list[list[Object3D]] | BoxSet):
+        self.gt, self.dt = BoxSet.of(gt_frames), BoxSet.of(dt_frames)
+        if self.gt.n_frames != self.dt.n_frames:
+            raise ConfigError(f"{self.gt.n_frames} ground-truth frames but {self.dt.n_frames} detection frames")
+        self.n_frames = self.gt.n_frames
         self.ov_off, pj, pi = frame_pairs(self.gt, self.dt)
-        if len(pj):
-            self.ov = {"2d": box2d_iou_pairs(self.dt.box2d[pj], self.gt.box2d[pi])}
-            self.ov["bev"], self.ov["3d"] = iou_3d_pairs(self.dt.boxes3d()[pj], self.gt.boxes3d()[pi])
-        else:
-            self.ov = {m: np.zeros(0) for m in ("2d", "bev", "3d")}
+        d, g = self.dt, self.gt
+        # overlaps only of the pairs the matching may read: a detection and a ground truth of its
+        # class or of the neighbouring one, and a detection too small for some difficulty (it takes
+        # part in every class's matching, as an ignored one) with any ground truth; the DontCare
+        # regions are matched apart; 0 elsewhere
+        read = (d.height_px < max(MIN_HEIGHT))[pj]
+        for name in set(d.cls.tolist()):
+            read |= (d.cls == name)[pj] & ((g.cls == name) | (g.cls == NEIGHBOURS.get(name)))[pi]
+        pj, pi = pj[read], pi[read]
+        self.ov = {m: np.zeros(len(read)) for m in ("2d", "bev", "3d")}
+        self.ov["2d"][read] = box2d_iou_pairs(d.box2d[pj], g.box2d[pi])
+        # BEV and 3D overlaps only where the footprints' circumscribed circles meet (0 elsewhere)
+        half_diag_d, half_diag_g = (0.5 * np.hypot(b.dims_hwl[:, 2], b.dims_hwl[:, 1]) for b in (d, g))
+        reach = half_diag_d[pj] + half_diag_g[pi]
+        dx = d.location[:, 0][pj] - g.location[:, 0][pi]
+        dz = d.location[:, 2][pj] - g.location[:, 2][pi]
+        near = np.flatnonzero(dx * dx + dz * dz <= reach * reach)
+        at = np.flatnonzero(read)[near]
+        self.ov["bev"][at], self.ov["3d"][at] = iou_3d_pairs(d.boxes3d()[pj[near]], g.boxes3d()[pi[near]])
         dc = self.gt.cls == "DontCare"
         frame_of_gt = np.repeat(np.arange(self.n_frames), np.diff(self.gt.offsets))
         counts = np.bincount(frame_of_gt[dc], minlength=self.n_frames)
@@ -166,6 +205,14 @@ class KittiEvaluator:
         ``gt_ignore`` / ``dt_ignore`` (bool masks) mark more boxes as ignored (e.g. outside a
         distance bin), as the difficulty filter does.
         """
+        if gt_ignore is None and dt_ignore is None:  # the same for every metric: kept
+            cache = self.__dict__.setdefault("_ignore_cache", {})
+            if (cls, difficulty) not in cache:
+                cache[(cls, difficulty)] = self._ignore_flags(cls, difficulty, None, None)
+            return cache[(cls, difficulty)]
+        return self._ignore_flags(cls, difficulty, gt_ignore, dt_ignore)
+
+    def _ignore_flags(self, cls, difficulty, gt_ignore, dt_ignore):
         gt, dt = self.gt, self.dt
         valid = np.where(self._class_mask(gt, cls), 1, np.where(self._class_mask(gt, NEIGHBOURS.get(cls)), 0, -1))
         ignore = ((gt.occluded > MAX_OCCLUSION[difficulty]) | (gt.truncated > MAX_TRUNCATION[difficulty])
@@ -180,8 +227,20 @@ class KittiEvaluator:
 
     def curves(self, cls: str, metric: str, difficulty: int, min_overlap: float, *, gt_ignore=None,
                dt_ignore=None):
-        """Precision, recall and (for ``metric="aos"``) orientation similarity at 41 positions."""
+        """Precision, recall and (for ``metric="aos"``) orientation similarity at 41 positions.
+
+        The 2D and AOS curves come from one matching (the same 2D overlaps, thresholds and counts;
+        AOS adds the similarity): without extra ignore masks it is kept and serves both."""
         ov_key = "2d" if metric == "aos" else metric
+        if ov_key != "2d" or gt_ignore is not None or dt_ignore is not None:
+            return self._curves(cls, ov_key, difficulty, min_overlap, gt_ignore, dt_ignore, metric == "aos")
+        key = (cls, difficulty, float(min_overlap))
+        cache = self.__dict__.setdefault("_curves_2d", {})
+        if key not in cache:
+            cache[key] = self._curves(cls, "2d", difficulty, min_overlap, None, None, True)
+        return cache[key]
+
+    def _curves(self, cls, ov_key, difficulty, min_overlap, gt_ignore, dt_ignore, with_aos):
         ign_gt, ign_dt = self.ignore_flags(cls, difficulty, gt_ignore, dt_ignore)
         n_valid = int((ign_gt == 0).sum())
         prec, rec, aos = np.zeros(41), np.zeros(41), np.zeros(41)
@@ -195,7 +254,7 @@ class KittiEvaluator:
         thresholds = _match.get_thresholds(scores, n_valid)
         if len(thresholds) == 0:
             return prec, rec, aos, n_valid
-        pr = _match.precision_recall(self.n_frames, thresholds, *args[:-1], float(min_overlap), metric == "aos")
+        pr = _match.precision_recall(self.n_frames, thresholds, *args[:-1], float(min_overlap), with_aos)
         T = len(thresholds)
         prec[:T] = pr[:, 0] / np.maximum(pr[:, 0] + pr[:, 1], 1e-12)
         rec[:T] = pr[:, 0] / (pr[:, 0] + pr[:, 2])

@@ -8,8 +8,8 @@ import copy
 import numpy as np
 
 from ..data.kitti import Object3D
-from .iou import box2d_overlap
-from .kitti_ap import DIFFICULTIES, KittiEvaluator
+from .iou import box2d_iou_pairs
+from .kitti_ap import DIFFICULTIES, BoxSet, KittiEvaluator, frame_pairs
 
 DEPTH_BINS_M = ((0.0, 20.0), (20.0, 40.0), (40.0, float("inf")))
 DISTANCE_BINS_M = ((0.0, 15.0), (15.0, 30.0), (30.0, 45.0), (45.0, 60.0))
@@ -22,24 +22,22 @@ def _bin_name(lo, hi) -> str:
 
 
 def depth_errors(gt_frames, dt_frames, *, cls: str = "Car", min_score: float = 0.2, min_iou: float = 0.7):
-    """Signed depth errors ``z_pred - z_gt`` (metres) and the matched GT depths.
+    """Signed depth errors ``z_pred - z_gt`` (metres) and the matched GT depths, in detection order.
 
     Each ``cls`` prediction with score >= ``min_score`` is paired with the ``cls`` ground truth of
-    maximum 2D IoU, kept when that IoU >= ``min_iou`` (SPEC section 6).
+    maximum 2D IoU (the first of equals), kept when that IoU >= ``min_iou`` (SPEC section 6).
+    Frames: lists of objects per frame, or :class:`~.kitti_ap.BoxSet`.
     """
-    errs, depths = [], []
-    for gts, dts in zip(gt_frames, dt_frames):
-        g = [o for o in gts if o.cls == cls]
-        d = [o for o in dts if o.cls == cls and (o.score is None or o.score >= min_score)]
-        if not g or not d:
-            continue
-        iou = box2d_overlap(np.array([o.box2d for o in d]), np.array([o.box2d for o in g]))
-        best = iou.argmax(axis=1)
-        for k, o in enumerate(d):
-            if iou[k, best[k]] >= min_iou:
-                errs.append(o.location[2] - g[best[k]].location[2])
-                depths.append(g[best[k]].location[2])
-    return np.asarray(errs, dtype=np.float64), np.asarray(depths, dtype=np.float64)
+    gt, dt = BoxSet.of(gt_frames), BoxSet.of(dt_frames)
+    gt, dt = gt.subset(gt.cls == cls), dt.subset((dt.cls == cls) & (dt.score >= min_score))
+    _, j, i = frame_pairs(gt, dt)
+    iou = box2d_iou_pairs(dt.box2d[j], gt.box2d[i])
+    # pairs run detection by detection, ground truths in order: the first maximum of each detection
+    order = np.lexsort((i, -iou, j))
+    first = order[np.r_[True, j[order][1:] != j[order][:-1]]] if len(order) else order
+    first = first[iou[first] >= min_iou]
+    z_gt = gt.location[i[first], 2]
+    return dt.location[j[first], 2] - z_gt, z_gt
 
 
 def mean_depth_error(gt_frames, dt_frames, *, bins=DEPTH_BINS_M, **kw) -> dict:
