@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import torch
+from torch.profiler import record_function
 
 from .._io import atomic_write_bytes, atomic_write_text
 from ..data.targets import TARGET_CLASSES
@@ -169,25 +170,29 @@ def run_step(net, model: Detector, batch: dict, optimizer, scaler, weights, cfg:
     with ``what`` and ``terms`` attributes, before the optimiser step."""
     for g in optimizer.param_groups:
         g["lr"] = lr
-    boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
-    try:
-        with torch.autocast(device_type=batch["image"].device.type, dtype=amp_dtype, enabled=amp_dtype is not None):
-            out = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
-    except NonFiniteError as exc:
-        raise _non_finite(f"forward pass ({exc})", None) from None
-    terms = loss_terms(out, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
-    loss = sum(weights.weights[k] * terms[k] for k in TERMS)
+    with record_function("step.forward"):  # the stages, by name, for torch.profiler (benchmarks/speed.py)
+        boxes, cls, mask, cells = gather_rois(batch, cfg.train.rois)
+        try:
+            with torch.autocast(device_type=batch["image"].device.type, dtype=amp_dtype,
+                                enabled=amp_dtype is not None):
+                out = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+        except NonFiniteError as exc:
+            raise _non_finite(f"forward pass ({exc})", None) from None
+        terms = loss_terms(out, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
+        loss = sum(weights.weights[k] * terms[k] for k in TERMS)
     if check_loss and not torch.isfinite(loss):
         raise _non_finite("loss", terms)
-    optimizer.zero_grad(set_to_none=True)
-    scaler.scale(loss).backward()
-    if cfg.optim.grad_clip_norm:
-        scaler.unscale_(optimizer)
-        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
-    if not scaler.is_enabled() and not _gradients_finite(model):
-        raise _non_finite("gradient", terms)
-    scaler.step(optimizer)
-    scaler.update()
+    with record_function("step.backward"):
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(loss).backward()
+    with record_function("step.optimizer"):
+        if cfg.optim.grad_clip_norm:
+            scaler.unscale_(optimizer)
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
+        if not scaler.is_enabled() and not _gradients_finite(model):
+            raise _non_finite("gradient", terms)
+        scaler.step(optimizer)
+        scaler.update()
     return loss, terms
 
 
