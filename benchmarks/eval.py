@@ -1,6 +1,6 @@
 """KITTI evaluation speed, as a user meets it: ``charm3r evaluate`` as a whole process.
 
-Run: .venv/bin/python benchmarks/eval.py [--frames 5000] [--runs 3]
+Run: .venv/bin/python benchmarks/eval.py [--frames 5000] [--runs 3] [--against OTHER_CHECKOUT/src]
 
 Writes frames with about 15 ground truths and 12 predictions each (all three classes, varied size,
 occlusion and truncation; predictions are noisy copies of most objects plus false positives) as
@@ -80,6 +80,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=5000)
     ap.add_argument("--runs", type=int, default=3, help="warm runs (the median is printed)")
+    ap.add_argument("--against", metavar="SRC", default=None,
+                    help="another checkout's src folder (e.g. an older version's), timed warm alternately with "
+                         "this one, so that drift in the machine's speed hits both alike")
     args = ap.parse_args()
     gts, dts = make_frames(args.frames)
     n_gt, n_dt = sum(map(len, gts)), sum(map(len, dts))
@@ -98,7 +101,12 @@ def main():
                        stdout=subprocess.DEVNULL)
         first = _timed(cmd, installed)
         bare = _timed(cmd, dict(os.environ, NUMBA_CACHE_DIR=str(Path(tmp) / "cache-empty")))
-        warm = statistics.median(_timed(cmd, installed) for _ in range(args.runs))
+        runs, other = [], []
+        for _ in range(args.runs):
+            runs.append(_timed(cmd, installed))
+            if args.against:
+                other.append(_timed(cmd, dict(installed, PYTHONPATH=str(Path(args.against).resolve()))))
+        warm = statistics.median(runs)
         table = subprocess.run(cmd, env=installed, check=True, capture_output=True, text=True).stdout
         print("\n".join(table.splitlines()[1:6]))  # Car's rows
     evaluate(gts, dts)
@@ -108,6 +116,9 @@ def main():
     print(f"charm3r evaluate (whole process): first run after install {first:.2f} s, "
           f"no compiled cache {bare:.2f} s, warm {warm:.2f} s (median of {args.runs})")
     print(f"charm3r.eval.evaluate in this process, warm: {lib:.2f} s")
+    if other:
+        print(f"{args.against}, warm, alternating with the runs above: median {statistics.median(other):.2f} s "
+              f"(range {min(other):.2f}-{max(other):.2f} s)")
 
 
 if __name__ == "__main__":

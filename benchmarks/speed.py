@@ -1,7 +1,7 @@
 """Training and inference speed of a training config's detector, and the cost of CHARM3R.
 
     .venv/bin/python benchmarks/speed.py [--config configs/cpu.yaml] [--data data/demo] [--device cpu|cuda]
-                                         [--steps 20] [--no-amp] [--no-ses]
+                                         [--steps 20] [--workers N] [--no-amp] [--no-ses]
 
 Prints, for the config (the cpu preset by default; ``--config configs/cpu-gup.yaml`` for the recipe):
 - the data loader alone (augmentation + targets, ``train.workers`` processes, no model), images/s;
@@ -58,7 +58,8 @@ class Bench:
             data = Path(self.tmp.name)
             print(f"rendering 16 frames into {data} (no dataset at {args.data})", file=sys.stderr)
             generate(data, GenerateConfig(train_scenes=16, val_scenes=1, val_heights=(0,)), progress=False)
-        self.cfg = cfg = load_config(args.config, [f"data.root={data}"])
+        overrides = [f"data.root={data}"] + ([f"train.workers={args.workers}"] if args.workers is not None else [])
+        self.cfg = cfg = load_config(args.config, overrides)
         self.bs, self.steps = cfg.optim.batch_size, args.steps
         self.ds = TrainSet(training_frames(cfg.data.root, cfg.data.train_heights), input_wh=cfg.data.input_wh,
                            augment=cfg.augment, targets=cfg.targets, seed=0)
@@ -182,6 +183,7 @@ def main() -> int:
     p.add_argument("--config", default=str(REPO / "configs" / "cpu.yaml"))
     p.add_argument("--device", default="auto")
     p.add_argument("--steps", type=int, default=20)
+    p.add_argument("--workers", type=int, default=None, help="loader processes (default: the config's train.workers)")
     p.add_argument("--no-ses", action="store_true", help="skip the SES (DEVIANT) backbone")
     p.add_argument("--no-amp", action="store_true", help="train steps in float32 (train.amp off)")
     p.add_argument("--repeat", type=int, default=60, help="batch-1 latency samples per model")
