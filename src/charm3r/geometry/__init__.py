@@ -32,6 +32,7 @@ from .ground import (
     pixel_shift_for_height_change,
     unidrive_source_row,
 )
+from .height import HeightEstimate, fit_camera_height
 from ._backend import wrap_angle
 
 INCH_M = 0.0254

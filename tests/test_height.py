@@ -1,0 +1,86 @@
+"""The camera height and horizon from objects on the ground (geometry.height), and the pitch form."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from charm3r.geometry import Camera, ground_depth_lemma1, ground_depth_pitch, pitch_rotation, project_points
+from charm3r.geometry.height import fit_camera_height
+
+K = np.array([[353.9, 0.0, 224.0], [0.0, 353.9, 80.0], [0.0, 0.0, 1.0]])
+finite = dict(allow_nan=False, allow_infinity=False)
+
+
+def standing(rng, n, cam, h3d_mean=1.53):
+    """Vertical segments of height ~h3d standing on the ground, seen by ``cam``: (v_bottom, h2d, h3d)."""
+    H = cam.cam_height_m
+    x, z = rng.uniform(-10, 10, n), rng.uniform(6, 60, n)
+    h3d = h3d_mean * rng.uniform(0.9, 1.1, n)
+    bottom = project_points(cam.world_to_cam(np.stack([x, np.full(n, H), z], 1)), cam.K)[:, 1]
+    top = project_points(cam.world_to_cam(np.stack([x, H - h3d, z], 1)), cam.K)[:, 1]
+    return bottom, bottom - top, h3d
+
+
+@pytest.mark.parametrize("H", [1.511 - 0.686, 1.511, 1.511 + 0.762])
+def test_exact_on_noise_free_objects_of_a_level_camera(H):
+    # the principal point's row (the horizon) off the image centre, unknown to the fit
+    K2 = K.copy()
+    K2[1, 2] = 97.3
+    v, h2d, h3d = standing(np.random.default_rng(0), 40, Camera.level(K2, H))
+    est = fit_camera_height(v, h2d, h3d)
+    assert est.height_m == pytest.approx(H, abs=1e-9) and est.horizon_v == pytest.approx(97.3, abs=1e-7)
+    assert est.n_used == 40 and not est.fallback and est.pitch_rad(K2[1, 1], 97.3) == pytest.approx(0, abs=1e-9)
+    known = fit_camera_height(v[:3], h2d[:3], h3d[:3], horizon=97.3)  # one image's few objects
+    assert known.height_m == pytest.approx(H, abs=1e-9) and known.horizon_v == 97.3
+
+
+def test_noisy_boxes_and_heights_with_outliers():
+    rng = np.random.default_rng(1)
+    H, n = 1.511, 300
+    v, h2d, _ = standing(rng, n, Camera.level(K, H))
+    h3d = np.full(n, 1.53)  # a class prior; the objects' true heights scatter 10% around it
+    v = v + rng.normal(0, 1.0, n)  # 1 px box noise
+    h2d = h2d + rng.normal(0, 1.0, n)
+    bad = rng.random(n) < 0.1  # 10% wrong detections: anywhere, any size
+    v[bad], h2d[bad] = rng.uniform(80, 192, bad.sum()), rng.uniform(5, 100, bad.sum())
+    est = fit_camera_height(v, h2d, h3d)
+    assert abs(est.height_m - H) < 0.03 and abs(est.horizon_v - 80.0) < 1.5
+    assert abs(est.height_m - H) < 4 * est.height_se_m  # the stated spread covers the error
+    assert est.n_used < n - bad.sum() // 2  # the outliers were left out
+    level = fit_camera_height(v, h2d, h3d, horizon=80.0)
+    assert abs(level.height_m - H) < 0.02 and abs(level.height_m - H) < 4 * level.height_se_m
+
+
+@settings(max_examples=30, deadline=None)
+@given(pitch_deg=st.floats(-3, 3, **finite), H=st.floats(0.8, 2.4, **finite))
+def test_pitched_camera_gives_its_pitch_and_height(pitch_deg, H):
+    # the line holds to first order in the pitch: within a few millimetres and hundredths of a degree
+    cam = Camera.level(K, H, math.radians(pitch_deg))
+    v, h2d, h3d = standing(np.random.default_rng(2), 200, cam)
+    est = fit_camera_height(v, h2d, h3d)
+    assert math.degrees(est.pitch_rad(K[1, 1], K[1, 2])) == pytest.approx(pitch_deg, abs=0.05)
+    assert est.height_m == pytest.approx(H, abs=0.01)
+
+
+def test_too_few_objects_fall_back_to_the_default():
+    est = fit_camera_height([120.0, 130.0], [20.0, 30.0], [1.5, 1.5], default_height_m=1.65, default_horizon=80.0)
+    assert est.fallback and est.height_m == 1.65 and est.horizon_v == 80.0 and "2 usable objects" in est.reason
+    # non-positive or non-finite heights are not objects
+    est = fit_camera_height([120.0, 130.0, 140.0], [20.0, 0.0, np.nan], [1.5, 1.5, 1.5], horizon=80.0)
+    assert est.fallback and math.isnan(est.height_m) and est.n_objects == 3
+    with pytest.raises(ValueError, match="differ in length"):
+        fit_camera_height([1.0], [1.0, 2.0], [1.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(u=st.floats(0, 447, **finite), v=st.floats(0, 191, **finite), H=st.floats(0.3, 3.0, **finite),
+       pitch_deg=st.floats(-8, 8, **finite))
+def test_pitch_form_equals_lemma1_with_the_same_rotation(u, v, H, pitch_deg):
+    d = math.radians(pitch_deg)
+    z1 = ground_depth_lemma1(np.float64(u), np.float64(v), K, pitch_rotation(d), np.zeros(3), H)
+    zp = ground_depth_pitch(np.float64(v), K[1, 1], K[1, 2], H, d)
+    if abs(zp) < 1e6:  # away from the horizon, where both are infinite
+        assert zp == pytest.approx(z1, rel=1e-9)
