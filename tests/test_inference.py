@@ -139,6 +139,57 @@ def test_predict_on_a_folder(small_dataset, checkpoint, tmp_path):
         assert abs(slope_ab) > 0.05  # and the height does move the depth
 
 
+@pytest.mark.parametrize("height_from", ["folder", "image"])
+def test_predict_with_an_estimated_camera_height(small_dataset, checkpoint, tmp_path, capsys, height_from):
+    """``--camera-height auto`` detects as ``--camera-height`` of the estimate it reports would."""
+    import json
+
+    images, calibs = _predict_inputs(small_dataset, tmp_path)
+    one = next(calibs.iterdir())
+    lines = one.read_text().splitlines()  # a calib without gd_to_cam: no height known at all
+    one.write_text("".join(line + "\n" for line in lines if not line.startswith("gd_to_cam")))
+    out = tmp_path / "auto"
+    assert main(["predict", str(checkpoint), "--images", str(images), "--calib", str(one), "--camera-height", "auto",
+                 "--height-from", height_from, "--fallback-height", "1.7", "--out", str(out), "--score-threshold", "0",
+                 "--height-min-score", "0", "--quiet"]) == 0
+    doc = json.loads((out / "camera_height.json").read_text())
+    rows = doc["frames"]
+    assert [r["frame"] for r in rows] == sorted(p.stem for p in images.iterdir()) and doc["from"] == height_from
+    assert "camera height of" in capsys.readouterr().err
+    # the one-epoch model's boxes (all 50 of an image, whatever their score) give some height
+    assert all(not r["fallback"] and r["n_used"] >= 3 and r["height_m"] != 1.7 for r in rows)
+    if height_from == "folder":
+        assert len({r["height_m"] for r in rows}) == 1
+    for r in rows:
+        fixed = tmp_path / f"fixed_{r['frame']}"
+        assert main(["predict", str(checkpoint), "--images", str(images / f"{r['frame']}.png"), "--calib", str(one),
+                     "--camera-height", repr(r["height_m"]), "--out", str(fixed), "--score-threshold", "0",
+                     "--quiet"]) == 0
+        name = f"{r['frame']}.txt"
+        assert (fixed / "data" / name).read_text() == (out / "data" / name).read_text()
+    # with no confident detection (the default score floor, 0.3), the fallback height, said so
+    out = tmp_path / "none"
+    assert main(["predict", str(checkpoint), "--images", str(images), "--calib", str(one), "--camera-height", "auto",
+                 "--height-from", height_from, "--fallback-height", "1.7", "--out", str(out), "--quiet"]) == 0
+    rows = json.loads((out / "camera_height.json").read_text())["frames"]
+    assert all(r["fallback"] and r["height_m"] == 1.7 for r in rows)
+    assert "usable objects, fewer than" in capsys.readouterr().err
+
+
+def test_height_estimate_falls_back_from_the_horizon_fit_to_the_level_camera_to_the_default():
+    from charm3r.engine.height import _fit
+
+    rng = np.random.default_rng(0)
+    z, h3d = rng.uniform(8, 40, 12), np.full(12, 1.5)
+    y, h2d = 350.0 * 1.6 / z, 350.0 * h3d / z  # rows below the principal point of a level camera at 1.6 m
+    full = _fit(y, h2d, h3d, 9.9)
+    assert full.height_m == pytest.approx(1.6) and full.horizon_v == pytest.approx(0.0, abs=1e-9) and full.n_used == 12
+    level = _fit(y[:4], h2d[:4], h3d[:4], 9.9)  # too few to fit a horizon: the level camera's
+    assert level.height_m == pytest.approx(1.6) and level.horizon_v == 0.0 and not level.fallback
+    none = _fit(y[:1], h2d[:1], h3d[:1], 9.9)
+    assert none.fallback and none.height_m == 9.9 and "1 usable objects" in none.reason
+
+
 @pytest.mark.parametrize("case", ["missing_calib", "malformed_calib", "unreadable_image", "bad_height",
                                   "no_height_in_calib", "empty_folder"])
 def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path, capsys, case):

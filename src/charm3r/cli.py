@@ -103,13 +103,18 @@ def _cmd_predict(args) -> int:
     from .engine import focal_warnings, predict_samples, training_focal_px
     from .train import load_checkpoint, model_from_checkpoint, resolve_device
 
-    samples = ImageFolder(args.images, args.calib, args.camera_height)
+    auto = args.camera_height == "auto"
+    given = None if auto or args.camera_height is None else _positive_float("--camera-height", args.camera_height)
+    fallback = _positive_float("--fallback-height", args.fallback_height) if args.fallback_height else None
+    samples = ImageFolder(args.images, args.calib, given if not auto else fallback, require_height=not auto)
     dev = resolve_device(args.device)
     ckpt = load_checkpoint(args.checkpoint)
     model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
     for line in focal_warnings(samples, cfg.data.input_wh, training_focal_px(ckpt, cfg)):
         print(line, file=sys.stderr)
     out = Path(args.out)
+    if auto:
+        samples = _estimated_heights(args, model, samples, cfg, dev, out)
     n_obj = 0
     it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=cfg.data.input_wh,
                          device=dev, topk=cfg.test.topk, score_threshold=args.score_threshold)
@@ -126,6 +131,46 @@ def _cmd_predict(args) -> int:
     print(f"{len(samples)} images, {n_obj} detections: {out / 'data'}" + (f", pictures in {out / 'draw'}"
                                                                          if args.draw else ""))
     return 0
+
+
+def _positive_float(flag: str, text) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise Charm3rError(f"{flag} must be a number of metres or 'auto', got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise Charm3rError(f"{flag} must be > 0 m and finite, got {text}")
+    return value
+
+
+def _estimated_heights(args, model, samples, cfg, dev, out: Path):
+    """``predict --camera-height auto``: the heights from a first pass, reported and saved as
+    ``OUT/camera_height.json``; the samples with them."""
+    import dataclasses
+    import math
+
+    from ._io import atomic_write_json
+    from .engine.height import estimate_camera_heights, with_heights
+
+    fallback = samples[0].cam_height_m if len(samples) else 0.0  # the given fallback, else the calib's
+    ests = estimate_camera_heights(model, samples, pooled=args.height_from == "folder", prior=args.height_prior,
+                                   min_score=args.height_min_score, fallback_m=fallback, input_wh=cfg.data.input_wh,
+                                   device=dev, topk=cfg.test.topk, score_threshold=min(args.height_min_score, 0.05))
+    rows = [{"frame": s.frame_id, **dataclasses.asdict(e),
+             "pitch_deg": math.degrees(e.pitch_rad(s.camera.K[1, 1], s.camera.K[1, 2]))} for s, e in zip(samples, ests)]
+    atomic_write_json(out / "camera_height.json", {"from": args.height_from, "prior": args.height_prior,
+                                                     "frames": rows})
+    for row in rows[:1] if args.height_from == "folder" else rows:
+        where = f"{len(rows)} images" if args.height_from == "folder" else row["frame"]
+        if row["fallback"]:
+            print(f"camera height of {where}: {row['reason']}; using {row['height_m']:.3f} m", file=sys.stderr)
+        else:
+            print(f"camera height of {where}: {row['height_m']:.3f} +- {row['height_se_m']:.3f} m from "
+                  f"{row['n_used']} of {row['n_objects']} detections (horizon row {row['horizon_v']:.1f}, "
+                  f"pitch {row['pitch_deg']:+.2f} deg)", file=sys.stderr)
+    return with_heights(samples, [e.height_m for e in ests])
 
 
 def _print_rows(rows: list[dict]) -> None:
@@ -244,8 +289,20 @@ def _add_predict(sub) -> None:
     pr.add_argument("checkpoint")
     pr.add_argument("--images", required=True, help="folder of .png/.jpg images, or one image")
     pr.add_argument("--calib", required=True, help="one KITTI calib for all images, or a folder of <stem>.txt")
-    pr.add_argument("--camera-height", type=float, default=None, metavar="H",
-                    help="camera height above the ground in metres (default: from the calib's gd_to_cam)")
+    pr.add_argument("--camera-height", default=None, metavar="H|auto",
+                    help="camera height above the ground in metres (default: from the calib's gd_to_cam), or "
+                         "'auto': estimated from the detections' 2D boxes (see --height-from)")
+    pr.add_argument("--height-from", choices=("folder", "image"), default="folder",
+                    help="with --camera-height auto: one height for the whole folder (one camera; fits the "
+                         "horizon and pitch too) or one per image (default folder)")
+    pr.add_argument("--height-prior", choices=("class", "predicted"), default="class",
+                    help="with --camera-height auto: the objects' 3D heights, the class means or the "
+                         "model's predicted heights (default class)")
+    pr.add_argument("--height-min-score", type=float, default=0.3,
+                    help="with --camera-height auto: the detections behind the estimate (default 0.3)")
+    pr.add_argument("--fallback-height", default=None, metavar="H",
+                    help="with --camera-height auto: the height where too few objects are found (default: the "
+                         "calib's gd_to_cam height)")
     pr.add_argument("--out", required=True)
     pr.add_argument("--draw", action="store_true", help="also save pictures with boxes and a bird's-eye view")
     pr.add_argument("--score-threshold", type=float, default=0.05, help="detections written (default 0.05)")

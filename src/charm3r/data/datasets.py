@@ -222,12 +222,13 @@ class ImageFolder:
     with its calib, as :class:`Sample` objects (a sequence: ``len``, indexing, iteration).
 
     ``calib`` is one KITTI calib file for all images or a folder of ``<image stem>.txt`` files. The
-    camera height is ``camera_height_m`` when given, else the calib's ``gd_to_cam`` height. Every
+    camera height is ``camera_height_m`` when given, else the calib's ``gd_to_cam`` height, else
+    (with ``require_height=False``, for heights estimated later) the base height 1.511 m. Every
     input is checked (and every image decoded) here, before anything runs; all problems are reported
     together in one error.
     """
 
-    def __init__(self, images, calib, camera_height_m: float | None = None):
+    def __init__(self, images, calib, camera_height_m: float | None = None, *, require_height: bool = True):
         import math
 
         from ..errors import Charm3rError
@@ -248,7 +249,7 @@ class ImageFolder:
         problems, self.samples, cache = [], [], {}
         for p in paths:
             try:
-                self.samples.append(self._sample(p, calib, camera_height_m, cache))
+                self.samples.append(self._sample(p, calib, camera_height_m, cache, require_height))
             except DataFormatError as exc:
                 problems.append(str(exc))
         if problems:
@@ -256,7 +257,7 @@ class ImageFolder:
                                + "\n  ".join(problems))
 
     @staticmethod
-    def _sample(p: Path, calib: Path, camera_height_m, cache: dict) -> Sample:
+    def _sample(p: Path, calib: Path, camera_height_m, cache: dict, require_height: bool) -> Sample:
         from ..errors import GeometryError
 
         cpath = calib / f"{p.stem}.txt" if calib.is_dir() else calib
@@ -265,6 +266,8 @@ class ImageFolder:
                 raise DataFormatError(f"no calib for image {p.name}", path=cpath)
             cache[cpath] = read_calib(cpath)
         c = cache[cpath]
+        if camera_height_m is None and c.gd_to_cam is None and not require_height:
+            camera_height_m = BASE_HEIGHT_M
         if camera_height_m is None and c.gd_to_cam is None:
             raise DataFormatError("calib has no gd_to_cam line to give the camera height; pass --camera-height",
                                   path=cpath)
