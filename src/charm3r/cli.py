@@ -107,17 +107,25 @@ def _cmd_predict(args) -> int:
     given = None if auto or args.camera_height is None else _positive_float("--camera-height", args.camera_height)
     fallback = _positive_float("--fallback-height", args.fallback_height) if args.fallback_height else None
     samples = ImageFolder(args.images, args.calib, given if not auto else fallback, require_height=not auto)
-    dev = resolve_device(args.device)
-    ckpt = load_checkpoint(args.checkpoint)
-    model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
-    for line in focal_warnings(samples, cfg.data.input_wh, training_focal_px(ckpt, cfg)):
+    if args.onnx:
+        from .engine.onnx import OnnxDetector
+
+        dev = "cpu"
+        model = OnnxDetector(args.checkpoint)
+        input_wh, topk, focal = model.input_wh, model.topk, model.meta.get("input_focal_px")
+    else:
+        dev = resolve_device(args.device)
+        ckpt = load_checkpoint(args.checkpoint)
+        model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
+        input_wh, topk, focal = cfg.data.input_wh, cfg.test.topk, training_focal_px(ckpt, cfg)
+    for line in focal_warnings(samples, input_wh, focal):
         print(line, file=sys.stderr)
     out = Path(args.out)
     if auto:
-        samples = _estimated_heights(args, model, samples, cfg, dev, out)
+        samples = _estimated_heights(args, model, samples, input_wh, topk, dev, out)
     n_obj = 0
-    it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=cfg.data.input_wh,
-                         device=dev, topk=cfg.test.topk, score_threshold=args.score_threshold)
+    it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=input_wh,
+                         device=dev, topk=topk, score_threshold=args.score_threshold)
     for s, objects in it:
         write_label_folder(out / "data", [(s.frame_id, objects)])
         n_obj += len(objects)
@@ -145,7 +153,7 @@ def _positive_float(flag: str, text) -> float:
     return value
 
 
-def _estimated_heights(args, model, samples, cfg, dev, out: Path):
+def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path):
     """``predict --camera-height auto``: the heights from a first pass, reported and saved as
     ``OUT/camera_height.json``; the samples with them."""
     import dataclasses
@@ -156,8 +164,8 @@ def _estimated_heights(args, model, samples, cfg, dev, out: Path):
 
     fallback = samples[0].cam_height_m if len(samples) else 0.0  # the given fallback, else the calib's
     ests = estimate_camera_heights(model, samples, pooled=args.height_from == "folder", prior=args.height_prior,
-                                   min_score=args.height_min_score, fallback_m=fallback, input_wh=cfg.data.input_wh,
-                                   device=dev, topk=cfg.test.topk, score_threshold=min(args.height_min_score, 0.05))
+                                   min_score=args.height_min_score, fallback_m=fallback, input_wh=input_wh,
+                                   device=dev, topk=topk, score_threshold=min(args.height_min_score, 0.05))
     rows = [{"frame": s.frame_id, **dataclasses.asdict(e),
              "pitch_deg": math.degrees(e.pitch_rad(s.camera.K[1, 1], s.camera.K[1, 2]))} for s, e in zip(samples, ests)]
     atomic_write_json(out / "camera_height.json", {"from": args.height_from, "prior": args.height_prior,
@@ -198,6 +206,15 @@ def _cmd_compare(args) -> int:
                           device=args.device, progress=not args.quiet, keep_rows=args.keep_rows)
     _print_rows(rows)
     print(f"{args.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_export(args) -> int:
+    from .engine.onnx import export_onnx
+
+    out = export_onnx(args.checkpoint, args.out, topk=args.topk)
+    print(f"{out} ({out.stat().st_size / 1e6:.1f} MB): inputs image (B, 3, H, W), K (B, 3, 3), cam_height (B,)",
+          file=sys.stderr)
     return 0
 
 
@@ -286,7 +303,8 @@ def _add_test(sub) -> None:
 
 def _add_predict(sub) -> None:
     pr = sub.add_parser("predict", help="detect in a folder of images with their calib and camera height")
-    pr.add_argument("checkpoint")
+    pr.add_argument("checkpoint", help="a trained model.pt, or with --onnx a file of charm3r export")
+    pr.add_argument("--onnx", action="store_true", help="the model is an ONNX file, run by onnxruntime")
     pr.add_argument("--images", required=True, help="folder of .png/.jpg images, or one image")
     pr.add_argument("--calib", required=True, help="one KITTI calib for all images, or a folder of <stem>.txt")
     pr.add_argument("--camera-height", default=None, metavar="H|auto",
@@ -310,6 +328,14 @@ def _add_predict(sub) -> None:
     pr.add_argument("--device", default="auto")
     pr.add_argument("--quiet", action="store_true")
     pr.set_defaults(func=_cmd_predict)
+
+
+def _add_export(sub) -> None:
+    ex = sub.add_parser("export", help="write a trained model as an ONNX graph (image, K, camera height in)")
+    ex.add_argument("checkpoint", help="a trained model.pt")
+    ex.add_argument("--out", required=True, help="the .onnx file to write")
+    ex.add_argument("--topk", type=int, default=None, help="peaks per image (default: the checkpoint's test.topk)")
+    ex.set_defaults(func=_cmd_export)
 
 
 def _add_sweep(sub) -> None:
@@ -359,6 +385,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_test(sub)
     _add_predict(sub)
+    _add_export(sub)
     _add_sweep(sub)
     _add_curve(sub)
     _add_compare(sub)
@@ -384,7 +411,7 @@ def _log_to_stderr(*, quiet: bool) -> None:
 OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {"json": "file"},
            "train": {"out": "folder"}, "test": {"out": "folder"}, "predict": {"out": "folder"},
            "sweep": {"out": "folder"}, "curve": {"out": "file", "plot": "file"},
-           "compare": {"out": "file", "work": "folder"}}
+           "compare": {"out": "file", "work": "folder"}, "export": {"out": "file"}}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -139,6 +139,22 @@ def check_cameras(images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Ten
         raise GeometryError(f"cam_height_m must be finite and > 0 metres, got {cam_height_m.tolist()}")
 
 
+def _exporting() -> bool:
+    """Whether the model is being traced into a graph (``charm3r export``)."""
+    return torch.compiler.is_exporting() or torch.onnx.is_in_onnx_export()
+
+
+# what detect_dense returns, in this order (the outputs of the exported ONNX graph)
+DETECTION_KEYS = ("cls", "score", "box2d", "uv_c", "z", "dims_hwl", "alpha", "z_reg", "z_ground")
+
+
+def split_detections(dense: dict, score_threshold: float) -> list[dict]:
+    """``(B, k, ...)`` detections (:meth:`Detector.detect_dense`, or the ONNX graph's outputs as
+    tensors) to one dict per image of those with ``score > score_threshold``."""
+    keep = dense["score"] > score_threshold
+    return [{key: dense[key][b][keep[b]] for key in DETECTION_KEYS} for b in range(keep.shape[0])]
+
+
 class Detector(nn.Module):
     """GUP Net's monocular 3D detector, with CHARM3R's ground branch and depth fusions.
 
@@ -183,7 +199,8 @@ class Detector(nn.Module):
         to the RGB input first (SPEC section 5). Every entry point comes through here, so the
         cameras are checked here: ``K (B, 3, 3)`` finite with focal lengths > 0, ``cam_height_m (B,)``
         finite and > 0 (metres), ``B`` the images' batch."""
-        check_cameras(images, K, cam_height_m)
+        if not _exporting():  # data-dependent checks: a traced graph has none
+            check_cameras(images, K, cam_height_m)
         if self.config.plucker:
             rays = plucker_rays(K.to(images.dtype), cam_height_m.to(images.dtype), images.shape[-2:])
             images = torch.cat([images, rays], dim=1)
@@ -198,7 +215,7 @@ class Detector(nn.Module):
     def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> RoiOutputs:
         """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
         cfg = self.config
-        if not bool(torch.isfinite(boxes).all()):  # roi_align crashes the process on NaN boxes
+        if not _exporting() and not bool(torch.isfinite(boxes).all()):  # roi_align crashes the process on NaN boxes
             raise NonFiniteError(f"{int((~torch.isfinite(boxes)).any(1).sum())} of {len(boxes)} ROI boxes are "
                                  "NaN or inf: the weights have diverged")
         onehot = nn.functional.one_hot(cls_idx, len(CLASS_NAMES))
@@ -264,13 +281,12 @@ class Detector(nn.Module):
             return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())
 
     @torch.no_grad()
-    def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
-        """Detections of each image, in input-image pixels and camera-frame metres.
+    def detect_dense(self, images, K, cam_height_m, *, topk: int = 50) -> dict:
+        """Every image's ``topk`` peaks, as ``(B, topk, ...)`` tensors with the keys of
+        :data:`DETECTION_KEYS` (no score threshold: fixed shapes, the graph ``charm3r export`` writes).
 
         Peaks of the heatmap (3x3 max-pool, top-``topk``) give 2D boxes and classes; the ROI head gives
         the 3D outputs. ``score = heatmap score x exp(-sigma)``, sigma the depth's standard deviation.
-        Per image: ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha",
-        "z_reg", "z_ground"}`` tensors, kept where ``score > score_threshold``.
         """
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
@@ -286,12 +302,15 @@ class Detector(nn.Module):
             sigma = torch.exp(0.5 * r.z_logvar)
             score = heat.reshape(-1) * torch.exp(-sigma)
             alpha = decode_heading(r.heading)
-        out = []
-        for b in range(B):
-            sl = slice(b * k, (b + 1) * k)
-            keep = score[sl] > score_threshold
-            out.append({"cls": cls[b][keep], "score": score[sl][keep], "box2d": boxes[b][keep],
-                        "uv_c": torch.stack([r.u_c[sl], r.v_c[sl]], 1)[keep], "z": r.z[sl][keep],
-                        "dims_hwl": r.dims_hwl[sl][keep], "alpha": alpha[sl][keep],
-                        "z_reg": r.z_reg[sl][keep], "z_ground": r.z_ground[sl][keep]})
-        return out
+        per = {"cls": cls.reshape(-1), "score": score, "box2d": boxes.reshape(-1, 4),
+               "uv_c": torch.stack([r.u_c, r.v_c], 1), "z": r.z, "dims_hwl": r.dims_hwl, "alpha": alpha,
+               "z_reg": r.z_reg, "z_ground": r.z_ground}
+        return {key: per[key].reshape(B, k, *per[key].shape[1:]) for key in DETECTION_KEYS}
+
+    @torch.no_grad()
+    def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
+        """Detections of each image, in input-image pixels and camera-frame metres: per image
+        ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha", "z_reg",
+        "z_ground"}`` tensors of the :meth:`detect_dense` peaks kept where ``score > score_threshold``.
+        """
+        return split_detections(self.detect_dense(images, K, cam_height_m, topk=topk), score_threshold)
