@@ -1,7 +1,7 @@
 """Training and inference speed of a training config's detector, and the cost of CHARM3R.
 
     .venv/bin/python benchmarks/speed.py [--config configs/cpu.yaml] [--data data/demo] [--device cpu|cuda]
-                                         [--steps 20] [--workers N] [--no-amp] [--no-ses]
+                                         [--steps 20] [--workers N] [--no-amp] [--no-ses] [--no-onnx]
 
 Prints, for the config (the cpu preset by default; ``--config configs/cpu-gup.yaml`` for the recipe):
 - the data loader alone (augmentation + targets, ``train.workers`` processes, no model), images/s;
@@ -13,7 +13,8 @@ Prints, for the config (the cpu preset by default; ``--config configs/cpu-gup.ya
 - inference images/s (batch 8) for Source (``regress``) and CHARM3R, and their latency at batch 1
   and batch 8, the two models alternating in time so that machine noise hits both alike, with the
   latency CHARM3R adds (target: within 5%);
-- the same training and inference figures with the backbone's SES version (DEVIANT), with its cost.
+- the same training and inference figures with the backbone's SES version (DEVIANT), with its cost;
+- CHARM3R's latency at batch 1 and 8 in PyTorch and in onnxruntime (``charm3r export``'s graph).
 Renders 16 frames to a temporary folder when --data does not exist.
 """
 
@@ -186,6 +187,7 @@ def main() -> int:
     p.add_argument("--workers", type=int, default=None, help="loader processes (default: the config's train.workers)")
     p.add_argument("--no-ses", action="store_true", help="skip the SES (DEVIANT) backbone")
     p.add_argument("--no-amp", action="store_true", help="train steps in float32 (train.amp off)")
+    p.add_argument("--no-onnx", action="store_true", help="skip the onnxruntime latency (needs charm3r[onnx])")
     p.add_argument("--repeat", type=int, default=60, help="batch-1 latency samples per model")
     args = p.parse_args()
 
@@ -244,9 +246,40 @@ def main() -> int:
         mr, mc = lat["regress"], lat["charm3r"]
         print(f"latency batch {n}: Source {mr * 1e3:.2f} ms, CHARM3R {mc * 1e3:.2f} ms, "
               f"overhead {100 * (mc - mr) / mr:+.1f}% (target within 5%)")
+    if not args.no_onnx:
+        onnx_latency(bench, args.repeat)
     if bench.tmp is not None:
         bench.tmp.cleanup()
     return 0
+
+
+def onnx_latency(bench: Bench, repeat: int) -> None:
+    """CHARM3R's latency in PyTorch and in onnxruntime (``charm3r export``'s graph), interleaved."""
+    from charm3r.engine.onnx import OnnxDetector, write_onnx
+    from charm3r.model import Detector
+
+    cfg = bench.cfg
+    model = Detector(config=dataclasses.replace(cfg.model, depth_mode="charm3r")).eval()
+    with tempfile.TemporaryDirectory() as tmp:
+        graph = OnnxDetector(write_onnx(model, Path(tmp) / "m.onnx", input_wh=cfg.data.input_wh, topk=cfg.test.topk),
+                             threads=torch.get_num_threads())
+        b = bench.batches[0]
+        for n in (1, 8):
+            idx = [i % b["image"].shape[0] for i in range(n)]
+            x, K, H = (b[k][idx] for k in ("image", "K", "cam_height"))
+            acc = {"pytorch": [], "onnxruntime": []}
+            with torch.inference_mode():
+                for m in (model, graph):
+                    for _ in range(3):
+                        m.detect(x, K, H, topk=cfg.test.topk)
+                for _ in range(repeat if n == 1 else max(5, repeat // 4)):
+                    for name, m in (("pytorch", model), ("onnxruntime", graph)):
+                        t = time.perf_counter()
+                        m.detect(x, K, H, topk=cfg.test.topk)
+                        acc[name].append(time.perf_counter() - t)
+            pt, ort = (statistics.median(acc[k]) for k in ("pytorch", "onnxruntime"))
+            print(f"CHARM3R latency batch {n}, CPU: PyTorch {pt * 1e3:.2f} ms, onnxruntime {ort * 1e3:.2f} ms "
+                  f"({pt / ort:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -112,3 +112,24 @@ def test_warp_moves_pixels_as_the_affine_says():
     assert (u, v) == (22, 20)
     img2, K, _ = flip_sample(img, np.array([[100.0, 0, 30], [0, 100, 20], [0, 0, 1]]), [])
     assert img2[20, 80 - 1 - 30, 0] == 255 and K[0, 2] == 49
+
+
+@pytest.mark.parametrize("pitch_deg", [-3.0, 2.0])
+def test_pitch_aware_ground_depth_is_the_depth_of_a_pitched_camera(pitch_deg):
+    # bottom centres on the ground seen by a camera pitched by pitch_deg: the pitch form gives their
+    # depths (the model's ground branch with cam_pitch_rad); Lemma 2 is off by metres
+    from charm3r.geometry import Camera
+
+    K = np.array([[353.9, 0.0, 224.0], [0.0, 353.9, 80.0], [0.0, 0.0, 1.0]])
+    cam = Camera.level(K, 1.511, math.radians(pitch_deg))
+    z = np.linspace(8, 50, 12)
+    p_cam = cam.world_to_cam(np.stack([np.linspace(-5, 5, 12), np.full(12, 1.511), z], 1))
+    v = torch.tensor(project_points(p_cam, K)[:, 1])
+    args = (v, torch.tensor(353.9, dtype=torch.float64), torch.tensor(80.0, dtype=torch.float64),
+            torch.full((12,), 1.511, dtype=torch.float64))
+    pitched = ground_depth(*args, pitch_rad=torch.full((12,), math.radians(pitch_deg), dtype=torch.float64))
+    np.testing.assert_allclose(pitched.numpy(), p_cam[:, 2], rtol=1e-9)
+    level = ground_depth(*args)
+    assert np.abs(level.numpy() - p_cam[:, 2]).max() > 1.0
+    zero = ground_depth(*args, pitch_rad=torch.zeros(12, dtype=torch.float64))
+    np.testing.assert_allclose(zero.numpy(), level.numpy(), rtol=1e-12)  # pitch 0 is Lemma 2

@@ -139,6 +139,33 @@ def test_predict_on_a_folder(small_dataset, checkpoint, tmp_path):
         assert abs(slope_ab) > 0.05  # and the height does move the depth
 
 
+def test_predict_gives_the_camera_pitch_to_a_pitch_aware_ground_branch(small_dataset, checkpoint):
+    """With ``ground_pitch`` the ground depth takes each camera's pitch: its disparity becomes
+    ``cos(d) / z_level + sin(d) / H``, the pitch form of the same bottom-centre rows."""
+    import dataclasses
+
+    from charm3r.engine import predict_samples
+    from charm3r.geometry import Camera
+    from charm3r.train import model_from_checkpoint
+
+    model, cfg = model_from_checkpoint(checkpoint)
+    d, H = math.radians(2.5), 1.511
+    samples = [dataclasses.replace(s, camera=Camera.level(s.camera.K, H, d))
+               for s in MultiHeightDataset(small_dataset[0], split="val", dh_inches=0)]
+    kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=0.0, extras=True)
+    level = [det for _, _, det in predict_samples(model, samples, ground_pitch=False, **kw)]
+    pitched = [det for _, _, det in predict_samples(model, samples, ground_pitch=True, **kw)]
+    assert not cfg.model.ground_pitch  # the default: as the paper, every camera level
+    default = [det for _, _, det in predict_samples(model, samples, **kw)]
+    assert all(torch.equal(a["z_ground"], b["z_ground"]) for a, b in zip(default, level))
+    zl = torch.cat([x["z_ground"] for x in level]).double()
+    zp = torch.cat([x["z_ground"] for x in pitched]).double()
+    far = cfg.model.far_depth_m
+    ok = (zl < far * 0.99) & (zp < far * 0.99) & (zl > 0)
+    assert ok.sum() >= 20
+    np.testing.assert_allclose((1 / zp[ok]).numpy(), (math.cos(d) / zl[ok] + math.sin(d) / H).numpy(), rtol=1e-4)
+
+
 @pytest.mark.parametrize("height_from", ["folder", "image"])
 def test_predict_with_an_estimated_camera_height(small_dataset, checkpoint, tmp_path, capsys, height_from):
     """``--camera-height auto`` detects as ``--camera-height`` of the estimate it reports would."""

@@ -220,3 +220,24 @@ def test_train_command(small_dataset, tmp_path, capsys):
     assert "did you mean 'depth_mode'" in capsys.readouterr().err
     assert main(["train", cfg, *sets, "--out", str(tmp_path / "y"), "--device", "tpu"]) == 2
     assert "--device 'tpu'" in capsys.readouterr().err
+
+
+def test_training_items_carry_the_camera_pitch(tmp_path):
+    """Frames rendered with --pitch-jitter give their cameras' pitch to the training batch (the
+    pitch-aware ground branch, model.ground_pitch), through flips and crops unchanged."""
+    import math
+
+    from charm3r.data.augment import AugmentConfig
+    from charm3r.data.targets import TargetConfig
+    from charm3r.synth import GenerateConfig, generate
+    from charm3r.train.data import TrainSet, training_frames
+
+    generate(tmp_path, GenerateConfig(train_scenes=2, val_scenes=0, train_heights=(0,), pitch_jitter_deg=3.0, seed=3),
+             workers=1, progress=False)
+    frames = training_frames(tmp_path, (0,))
+    ds = TrainSet(frames, input_wh=(448, 192), augment=AugmentConfig(flip_prob=1.0, crop_prob=1.0),
+                  targets=TargetConfig(), seed=0)
+    pitches = [frames[0][i].camera.pitch_rad for i in range(len(frames[0]))]
+    assert all(0 < abs(p) <= math.radians(3.0) + 1e-9 for p in pitches)
+    for i, p in enumerate(pitches):
+        assert float(ds[(0, i)]["cam_pitch"]) == pytest.approx(p, abs=1e-7)

@@ -89,7 +89,8 @@ def _cmd_test(args) -> int:
     doc = run_test(model, ds, out, input_wh=cfg.data.input_wh, device=dev, batch_size=cfg.test.batch_size,
                    topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
                    branches=cfg.model.depth_mode in FUSED_DEPTH_MODES, metric=args.metric, iou=args.iou,
-                   progress=not args.quiet, extra={"dh_inches": args.height, "split": args.split})
+                   progress=not args.quiet, extra={"dh_inches": args.height, "split": args.split},
+                   ground_pitch={"model": None, "on": True, "off": False}[args.ground_pitch])
     print(format_table(doc))
     print(f"{doc['frames']} frames of {args.split} at dh={args.height:+d} in (camera {doc['cam_height_m']:.3f} m); "
           f"predictions in {out / 'data'}, numbers in {out / 'metrics.json'}")
@@ -297,6 +298,9 @@ def _add_test(sub) -> None:
     te.add_argument("--device", default="auto")
     te.add_argument("--metric", default="ap40", choices=["ap40", "ap11"])
     te.add_argument("--iou", default="strict", choices=["strict", "loose"])
+    te.add_argument("--ground-pitch", default="model", choices=["model", "on", "off"],
+                    help="the ground depth with each camera's pitch (calib gd_to_cam) or level (Lemma 2); "
+                         "default: as the model trained (model.ground_pitch)")
     te.add_argument("--quiet", action="store_true")
     te.set_defaults(func=_cmd_test)
 

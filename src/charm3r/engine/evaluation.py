@@ -29,10 +29,11 @@ class Predictions:
 
 def predict_dataset(model, dataset, *, input_wh, device="cpu", batch_size: int = 8, topk: int = 50,
                     score_threshold: float = 0.05, branches: bool = False, warp=None,
-                    progress: bool = True, desc: str = "test") -> Predictions:
+                    progress: bool = True, desc: str = "test", ground_pitch: bool | None = None) -> Predictions:
     """Predict every frame of a labelled ``dataset``. ``branches``: also keep each branch's depth
     (the detections' ``z_reg`` and ``z_ground``). ``warp``: an object whose ``warp(sample)`` gives the
-    view the model expects and ``unwarp(sample, objects)`` maps its detections back."""
+    view the model expects and ``unwarp(sample, objects)`` maps its detections back. ``ground_pitch``:
+    as :func:`predict_samples`."""
     from tqdm import tqdm
 
     if hasattr(dataset, "require_labels"):
@@ -46,7 +47,7 @@ def predict_dataset(model, dataset, *, input_wh, device="cpu", batch_size: int =
 
     for sample, objects, det in predict_samples(model, frames(), input_wh=input_wh, device=device,
                                                 batch_size=batch_size, topk=topk, score_threshold=score_threshold,
-                                                extras=True):
+                                                extras=True, ground_pitch=ground_pitch):
         sample = originals.pop(sample.frame_id)
         if warp is not None:
             objects = warp.unwarp(sample, objects)
@@ -86,12 +87,14 @@ def evaluate_predictions(p: Predictions, *, metric: str = "ap40", iou: str = "st
 
 def run_test(model, dataset, out_dir=None, *, input_wh, device="cpu", batch_size: int = 8, topk: int = 50,
                score_threshold: float = 0.05, branches: bool = False, warp=None, metric: str = "ap40",
-               iou: str = "strict", analysis: bool = False, progress: bool = True, extra: dict | None = None) -> dict:
+               iou: str = "strict", analysis: bool = False, progress: bool = True, extra: dict | None = None,
+             ground_pitch: bool | None = None) -> dict:
     """:func:`predict_dataset` then :func:`evaluate_predictions`; with ``out_dir`` the predictions go
     to ``OUT/data/NNNNNN.txt`` (16-field KITTI lines) and the document to ``OUT/metrics.json``.
     ``extra`` (e.g. the split and height) joins the document before it is written."""
     p = predict_dataset(model, dataset, input_wh=input_wh, device=device, batch_size=batch_size, topk=topk,
                         score_threshold=score_threshold, branches=branches, warp=warp, progress=progress,
+                        ground_pitch=ground_pitch,
                         desc=f"test dh={dataset.dh_inches:+d}" if getattr(dataset, "dh_inches", None) is not None else "test")
     if out_dir is not None:
         write_label_folder(Path(out_dir) / "data", zip(p.ids, p.pred))

@@ -50,13 +50,17 @@ def detections_to_objects(det: dict, K_input: np.ndarray, A: np.ndarray, image_w
 
 
 def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, device="cpu", batch_size: int = 8,
-                    topk: int = 50, score_threshold: float = 0.05,
-                    extras: bool = False) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
+                    topk: int = 50, score_threshold: float = 0.05, extras: bool = False,
+                    ground_pitch: bool | None = None) -> Iterator[tuple[Sample, list[Object3D]] | tuple[Sample, list, dict]]:
     """Yield ``(sample, objects)`` per sample, in order; with ``extras`` also the raw detections
     (with the regressed and ground depths of fused models). ``model`` is a :class:`Detector` or
     anything with its ``eval()`` and ``detect()`` (e.g. the study's offline merge of two models).
-    Objects are in the calib's label frame (:attr:`Calibration.offset_m`)."""
+    Objects are in the calib's label frame (:attr:`Calibration.offset_m`). ``ground_pitch``: give
+    the model each camera's pitch (the pitch-aware ground depth); default the model's
+    ``config.ground_pitch``."""
     model.eval()
+    if ground_pitch is None:
+        ground_pitch = bool(getattr(getattr(model, "config", None), "ground_pitch", False))
     batch: list[Sample] = []
 
     def run(batch):
@@ -70,7 +74,9 @@ def predict_samples(model: Detector, samples: Iterable[Sample], *, input_wh, dev
         x = torch.stack(imgs).to(device)
         K = torch.stack(Ks).to(device)
         H = torch.tensor(hs, dtype=torch.float32, device=device)
-        dets = model.detect(x, K, H, topk=topk, score_threshold=score_threshold)
+        pitch = {"cam_pitch_rad": torch.tensor([s.camera.pitch_rad for s in batch], dtype=torch.float32,
+                                               device=device)} if ground_pitch else {}
+        dets = model.detect(x, K, H, topk=topk, score_threshold=score_threshold, **pitch)
         for s, det, Kb, A in zip(batch, dets, Ks, As):
             h, w = s.image.shape[:2]
             # out of the camera's frame into the calib's label frame (KITTI: rectified camera 0)

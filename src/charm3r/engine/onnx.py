@@ -53,31 +53,36 @@ def export_onnx(checkpoint, out, *, topk: int | None = None, opset: int = 18) ->
     from ..train import load_checkpoint, model_from_checkpoint
     from .inference import training_focal_px
 
-    onnx = _need("onnx")
-    out = Path(out)
-    _need("onnxscript")
     ckpt = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(checkpoint, loaded=ckpt)
-    topk = cfg.test.topk if topk is None else int(topk)
-    if topk < 1:
+    return write_onnx(model, out, input_wh=cfg.data.input_wh, topk=cfg.test.topk if topk is None else topk,
+                      opset=opset, meta={"score_threshold": cfg.test.score_threshold,
+                                         "input_focal_px": training_focal_px(ckpt, cfg),
+                                         "depth_mode": cfg.model.depth_mode, "checkpoint": Path(checkpoint).name,
+                                         "config": cfg.to_yaml()})
+
+
+def write_onnx(model, out, *, input_wh, topk: int, opset: int = 18, meta: dict | None = None) -> Path:
+    """Write a :class:`Detector` (in eval mode) as the ONNX graph of :meth:`Detector.detect_dense`
+    for ``input_wh`` images and ``topk`` peaks; ``meta`` is added to the file's metadata."""
+    onnx = _need("onnx")
+    _need("onnxscript")
+    if int(topk) < 1:
         raise ConfigError(f"--topk must be >= 1, got {topk}")
-    w, h = cfg.data.input_wh
-    focal = training_focal_px(ckpt, cfg)
-    fx = float(focal or 0.5 * w)
+    out, (w, h) = Path(out), input_wh
+    fx = float((meta or {}).get("input_focal_px") or 0.5 * w)
     K = torch.tensor([[[fx, 0.0, w / 2], [0.0, fx, h / 2], [0.0, 0.0, 1.0]]] * 2)
     example = (torch.zeros(2, 3, h, w), K, torch.full((2,), 1.5))
     batch = torch.export.Dim("batch", min=1)
     with warnings.catch_warnings(), contextlib.redirect_stdout(io.StringIO()):  # the exporter's chatter
         warnings.simplefilter("ignore")
-        program = torch.onnx.export(_Graph(model, topk), example, dynamo=True, opset_version=opset,
+        program = torch.onnx.export(_Graph(model.eval(), int(topk)), example, dynamo=True, opset_version=opset,
                                     input_names=list(INPUTS), output_names=list(DETECTION_KEYS),
                                     dynamic_shapes={"image": {0: batch}, "K": {0: batch}, "cam_height": {0: batch}},
                                     verbose=False)
     proto = program.model_proto
-    meta = {"input_wh": [w, h], "topk": topk, "score_threshold": cfg.test.score_threshold,
-            "input_focal_px": focal, "mean_sizes": model.mean_sizes.tolist(),
-            "depth_mode": cfg.model.depth_mode, "checkpoint": Path(checkpoint).name, "config": cfg.to_yaml()}
-    for key, value in meta.items():
+    for key, value in {"input_wh": [w, h], "topk": int(topk), "mean_sizes": model.mean_sizes.tolist(),
+                       **(meta or {})}.items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = META_PREFIX + key, json.dumps(value)
     onnx.checker.check_model(proto)
@@ -97,6 +102,8 @@ class OnnxDetector:
         opts = ort.SessionOptions()
         if threads:
             opts.intra_op_num_threads = threads
+        # no busy-waiting between runs: the CPU goes back to whatever else runs (the caller's own work)
+        opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types

@@ -28,6 +28,7 @@ from .ground import (
     ground_depth_lemma1,
     ground_depth_lemma2,
     ground_disparity_lemma2,
+    ground_disparity_pitch,
     ground_depth_pitch,
     pixel_shift_for_height_change,
     unidrive_source_row,

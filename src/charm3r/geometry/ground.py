@@ -57,6 +57,18 @@ def ground_depth_pitch(v, fy, cy, cam_height_m, pitch_rad, b2=0.0, b3=0.0):
     return (cam_height_m - b2 * c - b3 * s) / (((v - cy) / fy) * c + s)
 
 
+def ground_disparity_pitch(v, fy, cy, cam_height_m, pitch_rad):
+    """Inverse ground depth of the pitch form, ``1 / z = (((v - cy) / fy) cos d + sin d) / H`` (world
+    origin at the camera centre, ``d`` positive looking down); ``pitch_rad`` may be an array or tensor
+    broadcasting with ``v``. Zero at the horizon row ``cy - fy tan d``.
+
+    >>> round(float(ground_disparity_pitch(80.0, 100.0, 80.0, 1.5, 0.1)), 6) == round(math.sin(0.1) / 1.5, 6)
+    True
+    """
+    pitch = B.asarray(pitch_rad, like=v)
+    return (((v - cy) / fy) * B.cos(pitch) + B.sin(pitch)) / cam_height_m
+
+
 def pixel_shift_for_height_change(v, depth_m, fy, dh_m):
     """Image row of a fixed point after the camera rises by ``dh_m`` (R = I): ``v + fy dH / z``.
 

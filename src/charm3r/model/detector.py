@@ -59,6 +59,11 @@ class DetectorConfig:
     ``z_geo`` only, as in Source; with ``alpha_grad: bottom`` the ground branch then learns from
     the bottom-centre term alone (measured: with it on, the fused loss bends the boxes to fit the
     ground depth and AP2D falls).
+
+    ``ground_pitch`` (beyond the paper): the ground depth uses each camera's pitch (the calib's
+    ``gd_to_cam`` rotation; SPEC section 3's pitch form) in training, testing and prediction; off,
+    every camera is taken as level (Lemma 2, the paper's). The forward passes take the pitch as
+    ``cam_pitch_rad``; this flag says whether the toolkit gives it.
     """
 
     backbone: str = "regnetx_002"
@@ -74,6 +79,7 @@ class DetectorConfig:
     alpha_init: str = "labels"
     alpha_grad: str = "depth"
     ground_box_grad: bool = True
+    ground_pitch: bool = False
 
     def __post_init__(self):
         if self.alpha_grad not in ("depth", "bottom"):
@@ -137,6 +143,10 @@ def check_cameras(images: torch.Tensor, K: torch.Tensor, cam_height_m: torch.Ten
         raise GeometryError("K must be finite with focal lengths > 0")
     if not bool(torch.isfinite(cam_height_m).all() and (cam_height_m > 0).all()):
         raise GeometryError(f"cam_height_m must be finite and > 0 metres, got {cam_height_m.tolist()}")
+
+
+def _float_or_none(t):
+    return None if t is None else t.float()
 
 
 def _exporting() -> bool:
@@ -212,8 +222,10 @@ class Detector(nn.Module):
         mantissa bits, 0.2 m at 50 m of depth, more than the depth errors this toolkit measures."""
         return torch.autocast(device_type=feat.device.type, enabled=False)
 
-    def forward_head(self, feat, boxes, cls_idx, K, cam_height_m) -> RoiOutputs:
-        """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``."""
+    def forward_head(self, feat, boxes, cls_idx, K, cam_height_m, cam_pitch_rad=None) -> RoiOutputs:
+        """Per-ROI 3D outputs. ``boxes (N, 5)`` = (batch, x1, y1, x2, y2) px; ``cls_idx (N,)``;
+        ``cam_pitch_rad (B,)``: with it the ground depth takes each camera's pitch (the pitch form),
+        without it the camera is level (Lemma 2)."""
         cfg = self.config
         if not _exporting() and not bool(torch.isfinite(boxes).all()):  # roi_align crashes the process on NaN boxes
             raise NonFiniteError(f"{int((~torch.isfinite(boxes)).any(1).sum())} of {len(boxes)} ROI boxes are "
@@ -227,6 +239,7 @@ class Detector(nn.Module):
         Kb = K[boxes[:, 0].long()]
         fy, cy = Kb[:, 1, 1], Kb[:, 1, 2]
         roi_cam_height = cam_height_m[boxes[:, 0].long()]
+        roi_pitch = None if cam_pitch_rad is None else cam_pitch_rad[boxes[:, 0].long()]
         u_c = cu + out["offset3d"][:, 0] * w2d
         v_c = cv + out["offset3d"][:, 1] * h2d
         dims = self.mean_sizes[cls_idx] + out["size3d"]
@@ -245,7 +258,8 @@ class Detector(nn.Module):
         else:
             v_b = bottom_centre_v(v_c_ground, cv_g, h2d_g, alpha, mode=cfg.alpha_mode)
             v_b_loss = v_b if cfg.ground_box_grad else bottom_centre_v(v_c_ground, cv, h2d, alpha, mode=cfg.alpha_mode)
-        z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m)
+        z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m,
+                                pitch_rad=roi_pitch)
         mode = depth_mode(cfg.depth_mode)
         z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
         lv_ground = out["alpha_logvar"][:, 0]
@@ -255,7 +269,7 @@ class Detector(nn.Module):
                           z_ground=z_ground, z=z, z_logvar=lv, h_logvar=out["h_logvar"][:, 0], lv_reg=lv_reg,
                           lv_ground=lv_ground)
 
-    def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None) -> DetectorOutputs:
+    def forward(self, images, boxes, cls_idx, K, cam_height_m, *, roi_cells=None, cam_pitch_rad=None) -> DetectorOutputs:
         """Dense maps and per-ROI outputs (:class:`DetectorOutputs`). ``images (B, 3, H, W)``,
         ``cls_idx (N,)``, ``K (B, 3, 3)``, ``cam_height_m (B,)`` metres. ``roi_cells (N, 2)`` =
         (batch, flat stride-4 cell): the ROIs are the boxes the dense heads predict there (GUP's
@@ -269,19 +283,21 @@ class Detector(nn.Module):
                 h_img, w_img = images.shape[-2:]
                 boxes = predicted_rois(out["offset2d"], out["size2d"], roi_cells[:, 0], roi_cells[:, 1],
                                        stride=self.roi.stride, image_wh=(w_img, h_img))
-            rois = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float())
+            rois = self.forward_head(feat, boxes.float(), cls_idx, K.float(), cam_height_m.float(),
+                                     _float_or_none(cam_pitch_rad))
         return DetectorOutputs(heatmap=out["heatmap"], offset2d=out["offset2d"], size2d=out["size2d"], rois=rois)
 
     @torch.no_grad()
-    def heads_on(self, images, rois, cls_idx, K, cam_height_m) -> RoiOutputs:
+    def heads_on(self, images, rois, cls_idx, K, cam_height_m, *, cam_pitch_rad=None) -> RoiOutputs:
         """This model's ROI outputs on given ROIs ``(N, 5)`` (e.g. another model's detections); the
         arguments in :meth:`forward`'s order."""
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
-            return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float())
+            return self.forward_head(feat.float(), rois.float(), cls_idx, K.float(), cam_height_m.float(),
+                                     _float_or_none(cam_pitch_rad))
 
     @torch.no_grad()
-    def detect_dense(self, images, K, cam_height_m, *, topk: int = 50) -> dict:
+    def detect_dense(self, images, K, cam_height_m, *, topk: int = 50, cam_pitch_rad=None) -> dict:
         """Every image's ``topk`` peaks, as ``(B, topk, ...)`` tensors with the keys of
         :data:`DETECTION_KEYS` (no score threshold: fixed shapes, the graph ``charm3r export`` writes).
 
@@ -298,7 +314,8 @@ class Detector(nn.Module):
             B, k = heat.shape
             batch = torch.arange(B, device=images.device).repeat_interleave(k).to(boxes.dtype)
             rois = torch.cat([batch[:, None], boxes.reshape(-1, 4)], dim=1)
-            r = self.forward_head(feat, rois, cls.reshape(-1), K.float(), cam_height_m.float())
+            r = self.forward_head(feat, rois, cls.reshape(-1), K.float(), cam_height_m.float(),
+                                  _float_or_none(cam_pitch_rad))
             sigma = torch.exp(0.5 * r.z_logvar)
             score = heat.reshape(-1) * torch.exp(-sigma)
             alpha = decode_heading(r.heading)
@@ -308,9 +325,11 @@ class Detector(nn.Module):
         return {key: per[key].reshape(B, k, *per[key].shape[1:]) for key in DETECTION_KEYS}
 
     @torch.no_grad()
-    def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0) -> list[dict]:
+    def detect(self, images, K, cam_height_m, *, topk: int = 50, score_threshold: float = 0.0,
+               cam_pitch_rad=None) -> list[dict]:
         """Detections of each image, in input-image pixels and camera-frame metres: per image
         ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha", "z_reg",
         "z_ground"}`` tensors of the :meth:`detect_dense` peaks kept where ``score > score_threshold``.
         """
-        return split_detections(self.detect_dense(images, K, cam_height_m, topk=topk), score_threshold)
+        return split_detections(self.detect_dense(images, K, cam_height_m, topk=topk, cam_pitch_rad=cam_pitch_rad),
+                                score_threshold)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..geometry import ground_disparity_lemma2
+from ..geometry import ground_disparity_lemma2, ground_disparity_pitch
 
 ALPHA_MODES = ("product", "sum")
 
@@ -88,14 +88,19 @@ def bottom_centre_v(v_c, v_c2d, h2d, alpha, *, mode: str = "product"):
     raise ValueError(f"alpha mode must be one of {ALPHA_MODES}, got {mode!r}")
 
 
-def ground_depth(v_b, fy, cy, cam_height_m, *, relu: bool = True, far_depth_m: float = 200.0):
+def ground_depth(v_b, fy, cy, cam_height_m, *, relu: bool = True, far_depth_m: float = 200.0, pitch_rad=None):
     """Depth where the ray through row ``v_b`` meets the ground (Lemma 2), via the disparity.
 
-    ``disparity = (v_b - cy) / (fy H) = 1 / z``. With ``relu`` a non-positive disparity (a row at or
-    above the horizon) maps to ``far_depth_m``; without it the sign is kept and only its magnitude is
-    floored at ``1 / far_depth_m``, so depths may be negative but never inf or NaN.
+    ``disparity = (v_b - cy) / (fy H) = 1 / z``; with ``pitch_rad`` (per object, positive looking
+    down) the pitch form's ``(((v_b - cy) / fy) cos d + sin d) / H`` (SPEC section 3). With ``relu`` a
+    non-positive disparity (a row at or above the horizon) maps to ``far_depth_m``; without it the
+    sign is kept and only its magnitude is floored at ``1 / far_depth_m``, so depths may be negative
+    but never inf or NaN.
     """
-    disparity = ground_disparity_lemma2(v_b, fy, cy, cam_height_m)
+    if pitch_rad is None:
+        disparity = ground_disparity_lemma2(v_b, fy, cy, cam_height_m)
+    else:
+        disparity = ground_disparity_pitch(v_b, fy, cy, cam_height_m, pitch_rad)
     floor = 1.0 / far_depth_m
     if relu:
         disparity = torch.clamp(torch.relu(disparity), min=floor)

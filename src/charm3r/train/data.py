@@ -107,7 +107,8 @@ def run_frames(cfg) -> list:
 class TrainSet(torch.utils.data.Dataset):
     """Training samples over several frame datasets. Indexed by ``(epoch, index)`` pairs.
 
-    Each item: ``image (3, H, W)``, ``K (3, 3)`` and ``cam_height`` of the augmented image, and the
+    Each item: ``image (3, H, W)``, ``K (3, 3)``, ``cam_height`` and ``cam_pitch`` (radians,
+    positive looking down) of the augmented image, and the
     targets of :func:`~charm3r.data.targets.build_targets` as tensors.
     """
 
@@ -141,6 +142,7 @@ class TrainSet(torch.utils.data.Dataset):
         item["image"] = to_input_tensor(image)
         item["K"] = torch.from_numpy(np.asarray(K, np.float32))
         item["cam_height"] = torch.tensor(s.cam_height_m, dtype=torch.float32)
+        item["cam_pitch"] = torch.tensor(s.camera.pitch_rad, dtype=torch.float32)  # flips and crops keep it
         return item
 
 

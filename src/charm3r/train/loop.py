@@ -175,7 +175,8 @@ def run_step(net, model: Detector, batch: dict, optimizer, scaler, weights, cfg:
         try:
             with torch.autocast(device_type=batch["image"].device.type, dtype=amp_dtype,
                                 enabled=amp_dtype is not None):
-                out = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells)
+                out = net(batch["image"], boxes, cls, batch["K"], batch["cam_height"], roi_cells=cells,
+                          cam_pitch_rad=batch.get("cam_pitch") if cfg.model.ground_pitch else None)
         except NonFiniteError as exc:
             raise _non_finite(f"forward pass ({exc})", None) from None
         terms = loss_terms(out, batch, stride=model.roi.stride, **loss_options(cfg.loss, cfg.model.depth_mode))
