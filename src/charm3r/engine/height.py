@@ -30,16 +30,18 @@ PRIORS = ("class", "predicted")
 MIN_SCORE = 0.3  # detections behind a height estimate
 
 
-def _ground_objects(model, samples, prior: str, min_score: float, **predict_kw) -> list[dict]:
-    """Per sample, the arrays of its confident detections: rows ``y`` of the box bottoms relative to
-    the principal point, box heights ``h2d`` and 3D heights ``h3d``."""
+def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw) -> list[dict]:
+    """Per sample, its confident detections as arrays: ``y`` the rows of the box bottoms relative
+    to the principal point, ``h2d`` the box heights, ``h3d_class`` the class mean heights and
+    ``h3d_predicted`` the predicted ones. ``predict_kw`` goes to :func:`predict_samples`."""
     class_h = {name: float(model.mean_sizes[i, 0]) for i, name in enumerate(CLASS_NAMES)}
     out = []
     for s, objects in predict_samples(model, samples, **predict_kw):
         objs = [o for o in objects if o.score >= min_score]
         box = np.array([o.box2d for o in objs]).reshape(-1, 4)
-        h3d = np.array([class_h[o.cls] if prior == "class" else o.dims_hwl[0] for o in objs])
-        out.append({"y": box[:, 3] - s.camera.K[1, 2], "h2d": box[:, 3] - box[:, 1], "h3d": h3d})
+        out.append({"y": box[:, 3] - s.camera.K[1, 2], "h2d": box[:, 3] - box[:, 1],
+                    "h3d_class": np.array([class_h[o.cls] for o in objs]),
+                    "h3d_predicted": np.array([o.dims_hwl[0] for o in objs])})
     return out
 
 
@@ -53,19 +55,29 @@ def _fit(y, h2d, h3d, fallback_m: float) -> HeightEstimate:
     return est
 
 
-def estimate_camera_heights(model, samples: Sequence[Sample], *, pooled: bool = True, prior: str = "class",
-                            min_score: float = MIN_SCORE, fallback_m: float, **predict_kw) -> list[HeightEstimate]:
-    """One height estimate per sample (the same one for all when ``pooled``); ``horizon_v`` is in
-    each sample's own image rows. ``predict_kw`` goes to :func:`predict_samples` (``input_wh``, ...)."""
+def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool = True, prior: str = "class",
+                fallback_m: float) -> list[HeightEstimate]:
+    """One height estimate per sample from :func:`ground_objects`' arrays (the same one for all when
+    ``pooled``); ``horizon_v`` is in each sample's own image rows."""
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
-    per = _ground_objects(model, samples, prior, min_score, **predict_kw)
+    key = "h3d_" + prior
     if pooled:
-        cat = {k: np.concatenate([p[k] for p in per]) if per else np.zeros(0) for k in ("y", "h2d", "h3d")}
-        ests = [_fit(cat["y"], cat["h2d"], cat["h3d"], fallback_m)] * len(per)
+        cat = {k: np.concatenate([p[k] for p in objects]) if objects else np.zeros(0) for k in ("y", "h2d", key)}
+        ests = [_fit(cat["y"], cat["h2d"], cat[key], fallback_m)] * len(objects)
     else:
-        ests = [_fit(p["y"], p["h2d"], p["h3d"], fallback_m) for p in per]
+        ests = [_fit(p["y"], p["h2d"], p[key], fallback_m) for p in objects]
     return [dataclasses.replace(e, horizon_v=e.horizon_v + float(s.camera.K[1, 2])) for e, s in zip(ests, samples)]
+
+
+def estimate_camera_heights(model, samples: Sequence[Sample], *, pooled: bool = True, prior: str = "class",
+                            min_score: float = MIN_SCORE, fallback_m: float, **predict_kw) -> list[HeightEstimate]:
+    """:func:`ground_objects` then :func:`fit_heights`: one height estimate per sample."""
+    if prior not in PRIORS:
+        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+    samples = list(samples)
+    return fit_heights(ground_objects(model, samples, min_score=min_score, **predict_kw), samples, pooled=pooled,
+                       prior=prior, fallback_m=fallback_m)
 
 
 def with_heights(samples: Sequence[Sample], heights_m) -> list[Sample]:
