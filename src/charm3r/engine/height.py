@@ -6,9 +6,9 @@ the model is given (only the ground branch and the fused depth do), so one pass 
 height gives them, :func:`charm3r.geometry.fit_camera_height` turns them into a height (and horizon),
 and a second pass detects with it (:func:`predict_with_estimated_height`).
 
-Per detection the ground contact is the 2D box's bottom edge, ``h2d`` its height, and ``h3d`` either
-the class's mean height (``prior="class"``) or the detection's predicted 3D height
-(``prior="predicted"``). A fit over a whole folder (``pooled``: one camera, one mount) fits the
+Per detection (:func:`ground_objects`) either the 2D box's bottom edge and height with the class's
+mean 3D height (``prior="class"``: single-view metrology as Hoiem et al. wrote it) or the model's
+own bottom centre, vertical axis and 3D height (``prior="predicted"``). A fit over a whole folder (``pooled``: one camera, one mount) fits the
 horizon too, hence the pitch; one image's few objects fit the height with the level camera's horizon
 (the principal point's row). Where too few objects are found the fit falls back: from the horizon fit
 to the level one, then to ``fallback_m``, and says so.
@@ -31,17 +31,30 @@ MIN_SCORE = 0.3  # detections behind a height estimate
 
 
 def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw) -> list[dict]:
-    """Per sample, its confident detections as arrays: ``y`` the rows of the box bottoms relative
-    to the principal point, ``h2d`` the box heights, ``h3d_class`` the class mean heights and
-    ``h3d_predicted`` the predicted ones. ``predict_kw`` goes to :func:`predict_samples`."""
+    """Per sample, its confident detections as arrays of the two ways to read an object's line
+    ``v_bottom = v_h + H h2d / h3d`` (rows relative to the principal point, original pixels):
+
+    - ``class``: the 2D box's bottom edge and height, and the class's mean 3D height;
+    - ``predicted``: the model's bottom centre ``v_b`` (its ground branch's pixel), the image
+      height of the object's vertical axis ``2 (v_b - v_c)`` (``v_c`` the projected 3D centre: the
+      centre stands above the bottom centre at the same depth) and the predicted 3D height.
+
+    ``predict_kw`` goes to :func:`predict_samples`."""
+    from ..data.augment import scale_shift_affine
+
     class_h = {name: float(model.mean_sizes[i, 0]) for i, name in enumerate(CLASS_NAMES)}
     out = []
-    for s, objects in predict_samples(model, samples, **predict_kw):
-        objs = [o for o in objects if o.score >= min_score]
+    for s, objects, det in predict_samples(model, samples, extras=True, **predict_kw):
+        h, w = s.image.shape[:2]
+        A = scale_shift_affine((w, h), predict_kw["input_wh"])
+        keep = (det["score"] >= min_score).numpy()
+        objs = [o for o, k in zip(objects, keep) if k]
         box = np.array([o.box2d for o in objs]).reshape(-1, 4)
-        out.append({"y": box[:, 3] - s.camera.K[1, 2], "h2d": box[:, 3] - box[:, 1],
-                    "h3d_class": np.array([class_h[o.cls] for o in objs]),
-                    "h3d_predicted": np.array([o.dims_hwl[0] for o in objs])})
+        v_b = (det["v_b"].double().numpy()[keep] - A[1, 2]) / A[1, 1]
+        v_c = (det["uv_c"][:, 1].double().numpy()[keep] - A[1, 2]) / A[1, 1]
+        cy = s.camera.K[1, 2]
+        out.append({"class": (box[:, 3] - cy, box[:, 3] - box[:, 1], np.array([class_h[o.cls] for o in objs])),
+                    "predicted": (v_b - cy, 2 * (v_b - v_c), det["dims_hwl"][:, 0].double().numpy()[keep])})
     return out
 
 
@@ -61,12 +74,11 @@ def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool 
     ``pooled``); ``horizon_v`` is in each sample's own image rows."""
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
-    key = "h3d_" + prior
     if pooled:
-        cat = {k: np.concatenate([p[k] for p in objects]) if objects else np.zeros(0) for k in ("y", "h2d", key)}
-        ests = [_fit(cat["y"], cat["h2d"], cat[key], fallback_m)] * len(objects)
+        cat = [np.concatenate([p[prior][k] for p in objects]) if objects else np.zeros(0) for k in range(3)]
+        ests = [_fit(*cat, fallback_m)] * len(objects)
     else:
-        ests = [_fit(p["y"], p["h2d"], p[key], fallback_m) for p in objects]
+        ests = [_fit(*p[prior], fallback_m) for p in objects]
     return [dataclasses.replace(e, horizon_v=e.horizon_v + float(s.camera.K[1, 2])) for e, s in zip(ests, samples)]
 
 

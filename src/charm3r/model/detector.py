@@ -155,7 +155,7 @@ def _exporting() -> bool:
 
 
 # what detect_dense returns, in this order (the outputs of the exported ONNX graph)
-DETECTION_KEYS = ("cls", "score", "box2d", "uv_c", "z", "dims_hwl", "alpha", "z_reg", "z_ground")
+DETECTION_KEYS = ("cls", "score", "box2d", "uv_c", "z", "dims_hwl", "alpha", "z_reg", "z_ground", "v_b")
 
 
 def split_detections(dense: dict, score_threshold: float) -> list[dict]:
@@ -321,7 +321,7 @@ class Detector(nn.Module):
             alpha = decode_heading(r.heading)
         per = {"cls": cls.reshape(-1), "score": score, "box2d": boxes.reshape(-1, 4),
                "uv_c": torch.stack([r.u_c, r.v_c], 1), "z": r.z, "dims_hwl": r.dims_hwl, "alpha": alpha,
-               "z_reg": r.z_reg, "z_ground": r.z_ground}
+               "z_reg": r.z_reg, "z_ground": r.z_ground, "v_b": r.v_b}
         return {key: per[key].reshape(B, k, *per[key].shape[1:]) for key in DETECTION_KEYS}
 
     @torch.no_grad()
@@ -329,7 +329,8 @@ class Detector(nn.Module):
                cam_pitch_rad=None) -> list[dict]:
         """Detections of each image, in input-image pixels and camera-frame metres: per image
         ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha", "z_reg",
-        "z_ground"}`` tensors of the :meth:`detect_dense` peaks kept where ``score > score_threshold``.
+        "z_ground", "v_b"}`` tensors (``v_b``: the bottom centre's row, the ground branch's pixel) of
+        the :meth:`detect_dense` peaks kept where ``score > score_threshold``.
         """
         return split_detections(self.detect_dense(images, K, cam_height_m, topk=topk, cam_pitch_rad=cam_pitch_rad),
                                 score_threshold)
