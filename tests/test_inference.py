@@ -218,7 +218,7 @@ def test_height_estimate_falls_back_from_the_horizon_fit_to_the_level_camera_to_
 
 
 @pytest.mark.parametrize("case", ["missing_calib", "malformed_calib", "unreadable_image", "bad_height",
-                                  "no_height_in_calib", "empty_folder"])
+                                  "word_height", "no_height_in_calib", "empty_folder"])
 def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path, capsys, case):
     images, calibs = _predict_inputs(small_dataset, tmp_path)
     stems = sorted(p.stem for p in images.iterdir())
@@ -238,6 +238,8 @@ def test_predict_bad_inputs_are_clear_errors(small_dataset, checkpoint, tmp_path
         expect = "zzz_broken.png: cannot read image"
     elif case == "bad_height":
         extra, expect = ["--camera-height", "-1"], "--camera-height must be > 0"
+    elif case == "word_height":
+        extra, expect = ["--camera-height", "tall"], "--camera-height must be a number of metres or 'auto', got 'tall'"
     elif case == "no_height_in_calib":
         p = calibs / f"{stems[0]}.txt"
         p.write_text("".join(line + "\n" for line in p.read_text().splitlines() if not line.startswith("gd_to_cam")))
