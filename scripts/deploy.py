@@ -1,0 +1,148 @@
+"""The deployment measurements of issue 16, into docs/results/deploy/.
+
+    .venv/bin/python scripts/deploy.py heights --charm3r RUN/model.pt [--source RUN/model.pt]
+        [--data data/recipe] [--out docs/results/deploy] [--heights -27,0,30] [--frames N]
+    .venv/bin/python scripts/deploy.py pitch --charm3r RUN/model.pt [--data data/pitch3]
+        [--out docs/results/deploy] [--heights -27,0,30]
+
+``heights``: for each height change of the dataset's validation split, the detections of the
+CHARM3R model give the camera height per folder (horizon fitted too) and per image (level
+horizon), with the class mean heights and with the model's own geometry
+(``charm3r.engine.height``); their errors against the calib's true height; then CHARM3R's Car
+AP3D@0.5 (AP40 Moderate) with the true height and with the folder's estimate, beside Source's
+(which reads no height). Writes ``heights.csv`` and ``heights.md``.
+
+``pitch``: on a validation set rendered with ``generate --pitch-jitter 3``, CHARM3R with its
+ground branch taking each camera's pitch (``--ground-pitch on``) against the level camera of
+Lemma 2 (``off``): Car AP3D@0.5 and the MDE of the fused depth and of each branch. Writes
+``pitch.csv`` and ``pitch.md``.
+
+Both are resumable: each row is kept under ``--out/rows/`` and reused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from charm3r._io import atomic_write_json, atomic_write_text
+from charm3r.data import MultiHeightDataset
+from charm3r.engine import run_test
+from charm3r.engine.height import fit_heights, ground_objects, with_heights
+from charm3r.geometry import BASE_HEIGHT_M, PAPER_DH_INCHES
+from charm3r.train import model_from_checkpoint
+
+COLUMNS = ("dh_inches", "height_m", "frames", "folder_class_err_cm", "folder_predicted_err_cm",
+           "image_class_median_abs_err_cm", "image_predicted_median_abs_err_cm", "image_fallbacks",
+           "folder_pitch_deg", "source_ap3d_50", "charm3r_ap3d_50_known", "charm3r_ap3d_50_estimated")
+
+
+def ap50(doc: dict) -> float:
+    return float(doc["results"]["Car"]["3d"]["moderate"]) if "results" in doc else float("nan")
+
+
+def one_height(dh: int, model, cfg, source, data: Path, best_prior: str, frames: int | None) -> dict:
+    samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))[:frames]
+    H = samples[0].cam_height_m
+    kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=0.05)
+    objs = ground_objects(model, samples, **kw)
+    row = {"dh_inches": dh, "height_m": round(H, 4), "frames": len(samples)}
+    est = {}
+    for prior in ("class", "predicted"):
+        folder = fit_heights(objs, samples, pooled=True, prior=prior, fallback_m=BASE_HEIGHT_M)
+        image = fit_heights(objs, samples, pooled=False, prior=prior, fallback_m=BASE_HEIGHT_M)
+        est[prior] = folder
+        row[f"folder_{prior}_err_cm"] = round(100 * (folder[0].height_m - H), 2)
+        row[f"image_{prior}_median_abs_err_cm"] = round(100 * float(np.median(
+            [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2)
+        if prior == "class":
+            row["image_fallbacks"] = sum(e.fallback for e in image)
+    row["folder_pitch_deg"] = round(float(np.degrees(est[best_prior][0].pitch_rad(samples[0].camera.K[1, 1],
+                                                                                  samples[0].camera.K[1, 2]))), 3)
+    test = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
+                progress=False)
+    row["charm3r_ap3d_50_known"] = round(ap50(run_test(model, samples, **test)), 2)
+    moved = with_heights(samples, [e.height_m for e in est[best_prior]])
+    row["charm3r_ap3d_50_estimated"] = round(ap50(run_test(model, moved, **test)), 2)
+    row["source_ap3d_50"] = round(ap50(run_test(source[0], samples, **{**test, "input_wh": source[1].data.input_wh})),
+                                  2) if source else ""
+    return row
+
+
+PITCH_COLUMNS = ("dh_inches", "ground", "frames", "ap3d_50", "mde_mean", "mde_n", "mde_reg", "mde_ground")
+
+
+def one_pitch_row(dh: int, model, cfg, data: Path, on: bool) -> dict:
+    samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))
+    doc = run_test(model, samples, input_wh=cfg.data.input_wh, topk=cfg.test.topk,
+                   score_threshold=cfg.test.score_threshold, branches=True, progress=False, ground_pitch=on)
+    mde = {k: doc[k]["all"] for k in ("mde", "mde_reg", "mde_ground")}
+    return {"dh_inches": dh, "ground": "pitch form" if on else "Lemma 2 (level)", "frames": len(samples),
+            "ap3d_50": round(ap50(doc), 2), "mde_mean": round(mde["mde"]["mean"], 3), "mde_n": mde["mde"]["count"],
+            "mde_reg": round(mde["mde_reg"]["mean"], 3), "mde_ground": round(mde["mde_ground"]["mean"], 3)}
+
+
+def _write_table(out: Path, name: str, columns, rows, title: str) -> None:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / f"{name}.csv", buf.getvalue())
+    md = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
+    md += ["| " + " | ".join(str(r[c]) for c in columns) + " |" for r in rows]
+    atomic_write_text(out / f"{name}.md", title + "\n\n" + "\n".join(md) + "\n")
+
+
+def _cached(path: Path, make) -> dict:
+    if path.is_file():
+        return json.loads(path.read_text())
+    row = make()
+    atomic_write_json(path, row)
+    return row
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("what", choices=("heights", "pitch"))
+    p.add_argument("--charm3r", required=True)
+    p.add_argument("--source", default=None, help="heights: Source's checkpoint, for its AP beside CHARM3R's")
+    p.add_argument("--data", default=None, help="default data/recipe (heights) or data/pitch3 (pitch)")
+    p.add_argument("--out", default="docs/results/deploy")
+    p.add_argument("--heights", default=None, help="default: every height of the paper (heights), -27,0,30 (pitch)")
+    p.add_argument("--prior", default="class", choices=("class", "predicted"),
+                   help="heights: the estimate CHARM3R's AP is measured with (default class)")
+    p.add_argument("--frames", type=int, default=None, help="heights: only the first N validation frames (a quick look)")
+    args = p.parse_args()
+    out = Path(args.out)
+    model, cfg = model_from_checkpoint(args.charm3r)
+    if args.what == "pitch":
+        data = Path(args.data or "data/pitch3")
+        rows = [_cached(out / "rows" / f"pitch_dh{dh:+d}_{'on' if on else 'off'}.json",
+                        lambda: one_pitch_row(dh, model, cfg, data, on))
+                for dh in (int(h) for h in (args.heights or "-27,0,30").split(",")) for on in (False, True)]
+        for r in rows:
+            print(" | ".join(str(r[c]) for c in PITCH_COLUMNS), flush=True)
+        _write_table(out, "pitch", PITCH_COLUMNS, rows, f"CHARM3R {args.charm3r} on {data} val (pitch jitter): "
+                     "the ground branch with each camera's pitch against the level camera")
+        return 0
+    source = model_from_checkpoint(args.source) if args.source else None
+    data = Path(args.data or "data/recipe")
+    rows = []
+    for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
+        row = _cached(out / "rows" / f"dh{dh:+d}.json",
+                      lambda: one_height(dh, model, cfg, source, data, args.prior, args.frames))
+        rows.append(row)
+        print(" | ".join(str(row[c]) for c in COLUMNS), flush=True)
+    _write_table(out, "heights", COLUMNS, rows, f"CHARM3R {args.charm3r}, Source {args.source}, data {data} val; "
+                 f"AP with the folder estimate of the {args.prior} prior")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
