@@ -17,13 +17,15 @@ ground branch taking each camera's pitch (``--ground-pitch on``) against the lev
 Lemma 2 (``off``): Car AP3D@0.5 and the MDE of the fused depth and of each branch. Writes
 ``pitch.csv`` and ``pitch.md``.
 
-Both are resumable: each row is kept under ``--out/rows/`` and reused.
+Both are resumable: each row is kept under ``--out/rows/KEY/`` (KEY: a hash of the checkpoints and
+settings) and reused.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import io
 import json
 import sys
@@ -121,9 +123,13 @@ def main() -> int:
     args = p.parse_args()
     out = Path(args.out)
     model, cfg = model_from_checkpoint(args.charm3r)
+    # the rows kept for resuming belong to this checkpoint (and Source's) and these data
+    key = hashlib.sha256(Path(args.charm3r).read_bytes() + (Path(args.source).read_bytes() if args.source else b"")
+                         + str(args.data).encode() + str(args.frames).encode() + args.prior.encode()).hexdigest()[:12]
+    rows_dir = out / "rows" / key
     if args.what == "pitch":
         data = Path(args.data or "data/pitch3")
-        rows = [_cached(out / "rows" / f"pitch_dh{dh:+d}_{'on' if on else 'off'}.json",
+        rows = [_cached(rows_dir / f"pitch_dh{dh:+d}_{'on' if on else 'off'}.json",
                         lambda: one_pitch_row(dh, model, cfg, data, on))
                 for dh in (int(h) for h in (args.heights or "-27,0,30").split(",")) for on in (False, True)]
         for r in rows:
@@ -135,7 +141,7 @@ def main() -> int:
     data = Path(args.data or "data/recipe")
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
-        row = _cached(out / "rows" / f"dh{dh:+d}.json",
+        row = _cached(rows_dir / f"dh{dh:+d}.json",
                       lambda: one_height(dh, model, cfg, source, data, args.prior, args.frames))
         rows.append(row)
         print(" | ".join(str(row[c]) for c in COLUMNS), flush=True)
