@@ -4,6 +4,7 @@
         [--data data/recipe] [--out docs/results/deploy] [--heights -27,0,30] [--frames N]
     .venv/bin/python scripts/deploy.py pitch --charm3r RUN/model.pt [--data data/pitch3]
         [--out docs/results/deploy] [--heights -27,0,30]
+    .venv/bin/python scripts/deploy.py gt-heights [--data data/recipe] [--heights -27,0,30]
 
 ``heights``: for each height change of the dataset's validation split, the detections of the
 CHARM3R model give the camera height per folder (horizon fitted too) and per image (level
@@ -17,7 +18,10 @@ ground branch taking each camera's pitch (``--ground-pitch on``) against the lev
 Lemma 2 (``off``): Car AP3D@0.5 and the MDE of the fused depth and of each branch. Writes
 ``pitch.csv`` and ``pitch.md``.
 
-Both are resumable: each row is kept under ``--out/rows/KEY/`` (KEY: a hash of the checkpoints and
+``gt-heights``: the estimator on the validation frames' ground truth, no model (what each
+reading gives with perfect detections). Writes ``gt_heights.csv`` and ``gt_heights.md``.
+
+``heights`` and ``pitch`` are resumable: each row is kept under ``--out/rows/KEY/`` (KEY: a hash of the checkpoints and
 settings) and reused.
 """
 
@@ -109,10 +113,44 @@ def _cached(path: Path, make) -> dict:
     return row
 
 
+def gt_heights(data: Path, heights) -> list[dict]:
+    """The estimator on the GT of the validation frames (no model): box bottoms with GT and with
+    class mean heights, and the GT bottom centres with their vertical axes (the model's-geometry
+    reading had the model been perfect); Car, Pedestrian, Cyclist of Moderate's size rules."""
+    from charm3r.data.kitti import shift_objects
+    from charm3r.geometry import fit_camera_height, project_points
+    from charm3r.model.detector import MEAN_SIZES_HWL
+    from charm3r.model import CLASS_NAMES
+
+    rows = []
+    for dh in heights:
+        ds = MultiHeightDataset(data, split="val", dh_inches=dh)
+        reads = {"box_gt_height": ([], [], []), "box_class_height": ([], [], []), "bottom_centre_axis": ([], [], [])}
+        for s in ds:
+            K = s.camera.K
+            for o in shift_objects(s.objects, s.calib.offset_m):
+                if o.cls not in CLASS_NAMES or o.box2d[3] - o.box2d[1] < 25 or o.occluded > 1 or o.truncated > 0.3:
+                    continue
+                v_b = project_points(o.location, K)[1]
+                v_t = project_points(o.location - np.array([0.0, o.dims_hwl[0], 0.0]), K)[1]
+                for name, vals in (("box_gt_height", (o.box2d[3], o.box2d[3] - o.box2d[1], o.dims_hwl[0])),
+                                   ("box_class_height", (o.box2d[3], o.box2d[3] - o.box2d[1],
+                                                         MEAN_SIZES_HWL[CLASS_NAMES.index(o.cls)][0])),
+                                   ("bottom_centre_axis", (v_b, v_b - v_t, o.dims_hwl[0]))):
+                    for lst, v in zip(reads[name], vals):
+                        lst.append(v)
+        H, cy = ds[0].cam_height_m, ds[0].camera.K[1, 2]
+        row = {"dh_inches": dh, "height_m": round(H, 4), "objects": len(reads["box_gt_height"][0])}
+        for name, (v, h2d, h3d) in reads.items():
+            row[f"{name}_err_cm"] = round(100 * (fit_camera_height(np.array(v) - cy, h2d, h3d).height_m - H), 2)
+        rows.append(row)
+    return rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("heights", "pitch"))
-    p.add_argument("--charm3r", required=True)
+    p.add_argument("what", choices=("heights", "pitch", "gt-heights"))
+    p.add_argument("--charm3r", default=None, help="the CHARM3R checkpoint (heights, pitch)")
     p.add_argument("--source", default=None, help="heights: Source's checkpoint, for its AP beside CHARM3R's")
     p.add_argument("--data", default=None, help="default data/recipe (heights) or data/pitch3 (pitch)")
     p.add_argument("--out", default="docs/results/deploy")
@@ -122,6 +160,15 @@ def main() -> int:
     p.add_argument("--frames", type=int, default=None, help="heights: only the first N validation frames (a quick look)")
     args = p.parse_args()
     out = Path(args.out)
+    if args.what == "gt-heights":
+        rows = gt_heights(Path(args.data or "data/recipe"), [int(h) for h in (args.heights or "-27,0,30").split(",")])
+        for r in rows:
+            print(r, flush=True)
+        _write_table(out, "gt_heights", list(rows[0]), rows, f"The height estimator on the GT of {args.data or 'data/recipe'} "
+                     "val (folder fits, horizon fitted)")
+        return 0
+    if not args.charm3r:
+        p.error("--charm3r is required for heights and pitch")
     model, cfg = model_from_checkpoint(args.charm3r)
     # the rows kept for resuming belong to this checkpoint (and Source's) and these data
     key = hashlib.sha256(Path(args.charm3r).read_bytes() + (Path(args.source).read_bytes() if args.source else b"")
