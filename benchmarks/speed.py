@@ -160,20 +160,26 @@ def latencies(bench: Bench, repeat: int) -> dict:
     for n in (1, 8):
         idx = [i % b["image"].shape[0] for i in range(n)]
         x, K, H = (b[k][idx].to(dev) for k in ("image", "K", "cam_height"))
-        acc = {"regress": [], "charm3r": []}
-        with torch.inference_mode():
-            for m in (reg, ch):
-                for _ in range(3):
-                    m.detect(x, K, H)
-            for _ in range(repeat if n == 1 else max(5, repeat // 4)):
-                for name, m in (("regress", reg), ("charm3r", ch)):
-                    sync(dev)
-                    t = time.perf_counter()
-                    m.detect(x, K, H)
-                    sync(dev)
-                    acc[name].append(time.perf_counter() - t)
-        out[n] = {k: statistics.median(v) for k, v in acc.items()}
+        out[n] = interleaved({"regress": reg, "charm3r": ch}, (x, K, H), repeat if n == 1 else max(5, repeat // 4),
+                             dev)
     return out
+
+
+def interleaved(models: dict, inputs, repeat: int, dev, **detect_kw) -> dict:
+    """Median ``detect`` latency (s) of each model on ``inputs``, the models alternating in time."""
+    acc = {name: [] for name in models}
+    with torch.inference_mode():
+        for m in models.values():
+            for _ in range(3):
+                m.detect(*inputs, **detect_kw)
+        for _ in range(repeat):
+            for name, m in models.items():
+                sync(dev)
+                t = time.perf_counter()
+                m.detect(*inputs, **detect_kw)
+                sync(dev)
+                acc[name].append(time.perf_counter() - t)
+    return {name: statistics.median(v) for name, v in acc.items()}
 
 
 def main() -> int:
@@ -267,17 +273,9 @@ def onnx_latency(bench: Bench, repeat: int) -> None:
         for n in (1, 8):
             idx = [i % b["image"].shape[0] for i in range(n)]
             x, K, H = (b[k][idx] for k in ("image", "K", "cam_height"))
-            acc = {"pytorch": [], "onnxruntime": []}
-            with torch.inference_mode():
-                for m in (model, graph):
-                    for _ in range(3):
-                        m.detect(x, K, H, topk=cfg.test.topk)
-                for _ in range(repeat if n == 1 else max(5, repeat // 4)):
-                    for name, m in (("pytorch", model), ("onnxruntime", graph)):
-                        t = time.perf_counter()
-                        m.detect(x, K, H, topk=cfg.test.topk)
-                        acc[name].append(time.perf_counter() - t)
-            pt, ort = (statistics.median(acc[k]) for k in ("pytorch", "onnxruntime"))
+            lat = interleaved({"pytorch": model, "onnxruntime": graph}, (x, K, H),
+                              repeat if n == 1 else max(5, repeat // 4), torch.device("cpu"), topk=cfg.test.topk)
+            pt, ort = lat["pytorch"], lat["onnxruntime"]
             print(f"CHARM3R latency batch {n}, CPU: PyTorch {pt * 1e3:.2f} ms, onnxruntime {ort * 1e3:.2f} ms "
                   f"({pt / ort:.2f}x)")
 
