@@ -9,7 +9,7 @@ import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
 from charm3r.study.report import by_height_md, method_styles, table_md
-from charm3r.study.sweep import MERGED, METHODS, WARPED, Study, _trained, plan, run_sweep
+from charm3r.study.sweep import MERGED, METHODS, WARPED, Study, _trained, plan, run_sweep, select
 
 from test_train import REPO, tiny_overrides
 
@@ -37,6 +37,24 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
     for m, mode in zip(dev, ("regress", "charm3r")):
         cfg = train_pkg.load_config(REPO / "configs" / "cpu.yaml", list(m.overrides))
         assert (cfg.model.backbone, cfg.model.depth_mode) == ("regnetx_002_ses", mode)
+    # several seeds for the main methods, one for the cheap rows; a part of it (select)
+    multi = tmp_path / "multi.yaml"
+    multi.write_text(write_study(multi, root, ("source", "oracle", "augment", "unidrive")).read_text()
+                     .replace("seeds: [0]", "seeds: [0, 1]\nfirst_seed_only: [augment, unidrive]"))
+    models = plan(Study.load(multi))
+    assert [(m.name, m.base) for m in models] == [
+        ("source-s0", None), ("source-s1", None), ("oracle-s0-h-27", None), ("oracle-s0-h30", None),
+        ("oracle-s1-h-27", None), ("oracle-s1-h30", None), ("augment-s0", None), ("unidrive-s0", "source-s0")]
+    assert [m.name for m in select(models, ["unidrive"])] == ["source-s0", "unidrive-s0"]
+    assert [m.name for m in select(models, ["oracle", "source"], [1])] == ["source-s1", "oracle-s1-h-27",
+                                                                          "oracle-s1-h30"]
+    with pytest.raises(ConfigError, match="--only: 'charm3r' is not a method of"):
+        select(models, ["charm3r"])
+    with pytest.raises(ConfigError, match="--seeds: 2 is not a seed"):
+        select(models, None, [2])
+    multi.write_text(multi.read_text().replace("first_seed_only: [augment, unidrive]", "first_seed_only: [plucker]"))
+    with pytest.raises(ConfigError, match="first_seed_only names 'plucker', which is not in methods"):
+        Study.load(multi)
     bad = tmp_path / "bad.yaml"
     bad.write_text(f"data: {root}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [sauce]\n")
     with pytest.raises(ConfigError, match="unknown method 'sauce'"):
@@ -133,6 +151,11 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     monkeypatch.setattr(train_pkg, "train", real_train)
     assert not (c / "models").exists() and (a / "table.md").read_text() != (c / "table.md").read_text()
     assert list(csv.DictReader(open(c / "results.csv"))) == [r for r in rows if r["method"] in ("source", "charm3r")]
+    # a part of a study (--only): its models tested, the report on what is done so far
+    d = run_sweep(study, tmp_path / "d", models_dir=a / "models", device="cpu", progress=False, only=["source"])
+    assert list(csv.DictReader(open(d / "results.csv"))) == [r for r in rows if r["method"] == "source"]
+    assert sorted(json.loads((d / "timings.json").read_text())) == ["source-s0"]  # tested, not trained here
+    assert set(json.loads((a / "timings.json").read_text())["charm3r-s0"]) == {"train_s", "test_s"}
     # a study edited after its models were trained: the old models are not silently reused
     changed = tmp_path / "changed.yaml"
     changed.write_text(study.read_text().replace("optim.epochs=1", "optim.epochs=2"))

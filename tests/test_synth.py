@@ -270,6 +270,25 @@ def test_more_scenes_extend_a_folder_to_what_one_run_gives(tmp_path):
         generate(tmp_path / "grown", small, progress=False)
 
 
+def test_more_heights_extend_a_folder_to_what_one_run_gives(tmp_path):
+    from charm3r.errors import ConfigError
+
+    small = GenerateConfig(train_scenes=1, val_scenes=1, train_heights=(0,), val_heights=(0,), seed=4)
+    big = GenerateConfig(train_scenes=1, val_scenes=1, train_heights=(-27, 0), val_heights=(0, 30), seed=4)
+    generate(tmp_path / "grown", small, progress=False)
+    before = (tmp_path / "grown" / "height0" / "training" / "image" / "000000.png").stat().st_mtime_ns
+    generate(tmp_path / "grown", big, progress=False)
+    generate(tmp_path / "once", big, progress=False)
+    assert tree_digest(tmp_path / "grown") == tree_digest(tmp_path / "once")
+    # the frames already there are kept, not rendered again
+    assert (tmp_path / "grown" / "height0" / "training" / "image" / "000000.png").stat().st_mtime_ns == before
+    # the same heights in another order are the same settings; fewer heights are refused
+    generate(tmp_path / "grown", GenerateConfig(train_scenes=1, val_scenes=1, train_heights=(0, -27),
+                                                val_heights=(30, 0), seed=4), progress=False)
+    with pytest.raises(ConfigError, match="train_heights"):
+        generate(tmp_path / "grown", small, progress=False)
+
+
 def test_generate_cleans_only_its_own_half_written_files(tmp_path):
     from charm3r.errors import ConfigError
 

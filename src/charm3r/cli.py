@@ -154,6 +154,13 @@ def _positive_float(flag: str, text) -> float:
     return value
 
 
+def _int_list(text: str, flag: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise Charm3rError(f"{flag} must be comma-separated integers, got {text!r}") from None
+
+
 def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path):
     """``predict --camera-height auto``: the heights from a first pass, reported and saved as
     ``OUT/camera_height.json``; the samples with them."""
@@ -222,7 +229,10 @@ def _cmd_export(args) -> int:
 def _cmd_sweep(args) -> int:
     from .study.sweep import run_sweep
 
-    out = run_sweep(args.study, args.out, models_dir=args.models, device=args.device, progress=not args.quiet)
+    only = [m.strip() for m in args.only.split(",") if m.strip()] if args.only else None
+    seeds = _int_list(args.seeds, "--seeds") if args.seeds else None
+    out = run_sweep(args.study, args.out, models_dir=args.models, device=args.device, progress=not args.quiet,
+                    only=only, seeds=seeds)
     print((out / "table.md").read_text())
     print(f"results: {out / 'results.csv'}; plots: {out / 'mde.png'}, {out / 'ap3d_70.png'}, {out / 'ap3d_50.png'}")
     return 0
@@ -349,6 +359,9 @@ def _add_sweep(sub) -> None:
     sw.add_argument("--models", default=None,
                     help="where the trained models live (default OUT/models): point a second study at the "
                          "first one's models to reuse them, e.g. --models runs/cpu/models")
+    sw.add_argument("--only", default=None, metavar="METHODS",
+                    help="run a part of the study: these methods (comma-separated) and the models they read")
+    sw.add_argument("--seeds", default=None, help="run a part of the study: these seeds (comma-separated)")
     sw.add_argument("--device", default="auto")
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)

@@ -7,6 +7,7 @@ A study file::
     set: [optim.epochs=20]       # overrides for every method (optional)
     methods: [source, charm3r]   # names from METHODS
     seeds: [0]
+    first_seed_only: []          # methods trained and tested with the first seed alone (optional)
     test_heights: all            # or a list of inches; "all" = every validation height of the data
     generate:                    # optional: render the dataset first (charm3r generate's settings)
       train_scenes: 200
@@ -17,6 +18,10 @@ puts them elsewhere, so that a second study reuses a first one's models),
 ``tests/<model>/height<dh>/metrics.json`` and the report. Work already done is skipped, so a killed
 sweep started again resumes; the report is rebuilt from the metrics files alone, in a fixed order,
 so it does not depend on how many times the sweep was interrupted.
+
+A long study runs in parts: ``--only source,charm3r --seeds 0`` trains and tests those models
+alone, and the report covers every model of the study whose tests are all there. ``timings.json``
+adds up the seconds each model spent training and testing, over every part and resume.
 """
 
 from __future__ import annotations
@@ -76,6 +81,7 @@ class StudyFile:
     config: str
     methods: tuple[str, ...]
     seeds: tuple[int, ...] = (0,)
+    first_seed_only: tuple[str, ...] = ()
     test_heights: str | tuple[int, ...] = "all"
     set: tuple[str, ...] = ()
 
@@ -90,6 +96,10 @@ class Study:
     overrides: tuple[str, ...] = ()
     generate: dict | None = None
     source: str = "study"
+    first_seed_only: tuple[str, ...] = ()
+
+    def seeds_of(self, method: str) -> tuple[int, ...]:
+        return self.seeds[:1] if method in self.first_seed_only else self.seeds
 
     @classmethod
     def load(cls, path) -> "Study":
@@ -118,6 +128,11 @@ class Study:
         bad = [m for m in f.methods if m not in ALL_METHODS]
         if bad:
             raise ConfigError(f"{path}: unknown method {bad[0]!r} (known: {', '.join(ALL_METHODS)})")
+        if not f.seeds:
+            raise ConfigError(f"{path}: seeds is empty")
+        stray = [m for m in f.first_seed_only if m not in f.methods]
+        if stray:
+            raise ConfigError(f"{path}: first_seed_only names {stray[0]!r}, which is not in methods")
         if f.test_heights != "all" and not isinstance(f.test_heights, tuple):
             raise ConfigError(f"{path}: test_heights must be 'all' or a list of inches, got {f.test_heights!r}")
         config = Path(f.config)
@@ -126,7 +141,7 @@ class Study:
         if not config.is_file():
             raise ConfigError(f"{path}: config {f.config} not found (read as {config}, relative to the study file)")
         return cls(data=f.data, config=str(config), methods=f.methods, seeds=f.seeds, test_heights=f.test_heights,
-                   overrides=f.set, generate=gen, source=str(path))
+                   overrides=f.set, generate=gen, source=str(path), first_seed_only=f.first_seed_only)
 
     def generate_config(self):
         from .._config import build_dataclass
@@ -170,20 +185,22 @@ def plan(study: Study) -> list[Model]:
         if method in WARPED or method in MERGED:
             continue
         _, train_h, oracle = METHODS[method]
-        for seed in study.seeds:
+        for seed in study.seeds_of(method):
             if oracle:
                 out += [_trained(study, method, seed, (h,), (h,), f"-h{h}") for h in ORACLE_HEIGHTS if h in heights]
             else:
                 out.append(_trained(study, method, seed, train_h or (0,), tuple(heights)))
     # models that test-time methods need but the study does not list: trained, not reported
-    needed = set()
+    needed: dict[str, set] = {}
     for m in study.methods:
-        needed |= {"source"} if m in WARPED else set(MERGED.get(m, ()))
-    helpers = [_trained(study, method, seed, (0,), ()) for method in METHODS if method in needed - set(study.methods)
-               for seed in study.seeds]
+        for helper in {"source"} if m in WARPED else set(MERGED.get(m, ())):
+            needed.setdefault(helper, set()).update(study.seeds_of(m))
+    have = {(m.method, m.seed) for m in out}
+    helpers = [_trained(study, method, seed, (0,), ()) for method in METHODS if method in needed
+               for seed in sorted(needed[method]) if (method, seed) not in have]
     out = helpers + out
     for method in study.methods:
-        for seed in study.seeds:
+        for seed in study.seeds_of(method):
             if method in WARPED:
                 out.append(Model(method, seed, (0,), f"{method}-s{seed}", tuple(heights), base=f"source-s{seed}"))
             elif method in MERGED:
@@ -251,12 +268,49 @@ def tune_unidrive_distance(ckpt, study: Study, out: Path, *, device: str,
     return best
 
 
-def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto", progress: bool = True) -> Path:
+def select(models: list[Model], only=None, seeds=None, *, source: str = "study") -> list[Model]:
+    """The models of a part of the study: those of the methods ``only`` and seeds ``seeds`` (None:
+    all), with the trained models their test-time methods read."""
+    if only is not None:
+        bad = [m for m in only if m not in {x.method for x in models}]
+        if bad:
+            raise ConfigError(f"--only: {bad[0]!r} is not a method of {source} "
+                              f"(it has {', '.join(dict.fromkeys(x.method for x in models))})")
+    if seeds is not None:
+        bad = [s for s in seeds if s not in {x.seed for x in models}]
+        if bad:
+            raise ConfigError(f"--seeds: {bad[0]} is not a seed of {source}")
+    chosen = [m for m in models if (only is None or m.method in only) and (seeds is None or m.seed in seeds)]
+    needed = {n for m in chosen for n in (m.base, m.merge) if n}
+    return [m for m in models if m in chosen or m.name in needed]
+
+
+def tested(out: Path, m: Model) -> bool:
+    return all((out / "tests" / m.name / f"height{h}" / "metrics.json").is_file() for h in m.test_heights)
+
+
+def _add_time(out: Path, name: str, key: str, seconds: float) -> None:
+    """Add ``seconds`` to ``timings.json``'s ``name.key`` (a resumed stage adds to its earlier parts)."""
+    from .._io import atomic_write_json
+
+    path = out / "timings.json"
+    doc = json.loads(path.read_text()) if path.is_file() else {}
+    entry = doc.setdefault(name, {})
+    entry[key] = round(entry.get(key, 0.0) + seconds, 1)
+    atomic_write_json(path, dict(sorted(doc.items())))
+
+
+def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto", progress: bool = True,
+              only=None, seeds=None) -> Path:
     """Train what is missing, test what is missing, write the report; returns the run folder.
 
     ``models_dir`` (default ``<out>/models``) is where the trained models live: a second study (the
     ablations) can reuse the first one's models while its tests and report go to its own folder.
+    ``only`` (method names) and ``seeds`` run a part of the study (:func:`select`); the report then
+    covers the models whose tests are all done, of this part or earlier ones.
     """
+    import time
+
     from .. import train as train_pkg
     from . import testing
 
@@ -268,7 +322,8 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
         log.info("dataset %s (rendered if missing; resumable)", study.data)
         generate(study.data, study.generate_config(), workers=max(1, min(2, os.cpu_count() or 1)),
                  progress=progress)
-    models = plan(study)
+    every = plan(study)
+    models = select(every, only, seeds, source=study.source)
     out.mkdir(parents=True, exist_ok=True)
     trained = Path(models_dir) if models_dir else out / "models"
     h_src = source_height_m(study.data) if any(m.method in WARPED for m in models) else None
@@ -288,7 +343,11 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
         elif not ckpt.is_file():
             log.info("[%d/%d] training %s on heights %s", i, len(models), m.name, list(m.train_heights))
             cfg = train_pkg.load_config(study.config, list(m.overrides))
-            train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
+            t0 = time.perf_counter()
+            try:
+                train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
+            finally:  # a killed training's time counts too: its resume goes on from there
+                _add_time(out, m.name, "train_s", time.perf_counter() - t0)
         else:  # a finished model is reused only if the study still asks for the same training
             from ..train.loop import config_differences, load_checkpoint
 
@@ -304,10 +363,17 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
         model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device), loaded=loaded)
         other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
         for h in todo:  # the checkpoints are read once per model, not once per height
+            t0 = time.perf_counter()
             testing.evaluate_checkpoint(ckpt, study.data, h, out / "tests" / m.name / f"height{h}", device=device,
                                         progress=progress, warp=warp, merge_with=other, analysis=True,
                                         model=model, cfg=cfg)
-    write_report(out, study, models)
+            _add_time(out, m.name, "test_s", time.perf_counter() - t0)
+    done = [m for m in every if tested(out, m)]
+    if len(done) < len(every):
+        log.info("report on %d of the study's %d models (%s not yet tested)", len(done), len(every),
+                 ", ".join(m.name for m in every if m not in done))
+    if any(m.test_heights for m in done):
+        write_report(out, study, done)
     return out
 
 
@@ -360,8 +426,9 @@ def write_report(out: Path, study: Study, models: list[Model]) -> None:
     report.plot_against_height(rows, out / "ap3d_50.png", "ap3d_50", "Car AP3D@0.5 Moderate (%)")
     report.plot_analysis(docs, out / "ap_by_distance.png", "ap_by_distance", "GT distance (m)", heights)
     report.plot_analysis(docs, out / "ap_by_iou.png", "ap_by_iou", "IoU3D threshold", heights)
-    if 30 in heights and {"source", "charm3r"} <= {m.method for m in models}:
-        seed = min(m.seed for m in models if m.method == "charm3r")
+    pairs = sorted({m.seed for m in models if m.method == "charm3r"} & {m.seed for m in models if m.method == "source"})
+    if 30 in heights and pairs:
+        seed = pairs[0]
         report.qualitative_figure(study.data, 30, {"Source": out / "tests" / f"source-s{seed}" / "height30" / "data",
                                                    "CHARM3R": out / "tests" / f"charm3r-s{seed}" / "height30" / "data"},
                                   out / "qualitative_h30.png")

@@ -32,6 +32,7 @@ from .presets import PRESETS, RenderPreset
 SPLIT_CODES = {"train": 0, "val": 1}
 SPLIT_STYLES = {"train": "train", "val": "val"}
 GROWABLE = ("train_scenes", "val_scenes")  # settings a later run may raise
+HEIGHT_KEYS = ("train_heights", "val_heights")  # settings a later run may extend with more heights
 
 
 def parse_heights(text: str) -> list[int]:
@@ -157,7 +158,8 @@ _TEMP_NAME = re.compile("^" + re.escape(TMP_PREFIX) + r"(.+)-[A-Za-z0-9_]{8}$")
 
 
 def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, renderer) -> int:
-    """Render one scene's frames at all its split's heights; returns the number of labels written."""
+    """Render the frames of one scene at each of its split's heights that no earlier run wrote;
+    returns the number of objects labelled."""
     from .scene import build_scene
 
     preset = PRESETS[cfg.preset]
@@ -168,6 +170,8 @@ def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, r
     n = 0
     for fid, pose in zip(cfg.frame_ids(split, scene_index), scene.ego_poses):
         for dh in cfg.heights(split):
+            if (multi_height_dir(root, split, dh) / "label" / f"{fid}.txt").is_file():
+                continue  # written by an earlier run (a killed one, or one with fewer heights)
             camera = Camera.level(preset.K, preset.base_height_m + dh_inches_to_m(dh), scene.pitch_rad)
             frame = renderer.render(camera, pose)
             d = multi_height_dir(root, split, dh)
@@ -202,7 +206,10 @@ def _check_recipe(root: Path, cfg: GenerateConfig) -> None:
         diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
         # more scenes of the same settings extend the folder: each scene's content depends on its
         # seed and index only, so the result is what generating the larger count at once gives
-        grown = [k for k in diff if k in GROWABLE and new[k] > old[k]]
+        # more heights likewise: a frame's content depends on its scene and camera only
+        diff = [k for k in diff if not (k in HEIGHT_KEYS and set(old[k]) == set(new[k]))]
+        grown = [k for k in diff if (k in GROWABLE and new[k] > old[k])
+                 or (k in HEIGHT_KEYS and set(old[k]) < set(new[k]))]
         if grown and len(grown) == len(diff):
             atomic_write_json(recipe, new)
             return
