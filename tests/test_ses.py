@@ -106,7 +106,27 @@ def test_conv_shapes_groups_and_errors():
         ses_convert(nn.Sequential(nn.Conv2d(3, 4, 3, padding=0)))
 
 
-@pytest.mark.parametrize("name", ["regnetx_002_ses", "dla34_ses"])  # the cpu preset's and the paper's
+@pytest.mark.parametrize("size", [(8, 8), (9, 7)])
+@pytest.mark.parametrize("stride", [1, 2])
+def test_same_pad_is_tensorflows_padding(size, stride):
+    # a TF-padded SES layer at one scale is timm's Conv2dSame with the SES kernel: the 7x7 kernel's
+    # "same" padding is the 3x3's plus the margin on both sides, the odd pixel after
+    from timm.layers import Conv2dSame
+
+    torch.manual_seed(0)
+    ses = ses_convert(nn.Sequential(Conv2dSame(4, 6, 3, stride=stride, bias=True)), scales=(1.0,))[0]
+    assert isinstance(ses, SESConv2d) and ses.same_pad
+    ref = Conv2dSame(4, 6, 7, stride=stride, bias=True)
+    with torch.no_grad():
+        ses.bias.normal_()
+        ref.weight.copy_(ses.kernels()[0])
+        ref.bias.copy_(ses.bias)
+    x = torch.randn(2, 4, *size)
+    torch.testing.assert_close(ses(x), ref(x))
+    assert ses(x).shape == Conv2dSame(4, 6, 3, stride=stride)(x).shape
+
+
+@pytest.mark.parametrize("name", ["regnetx_002_ses", "dla34_ses", "tf_efficientnet_lite0_ses"])  # cpu, paper, recipe
 def test_ses_backbone_projects_over_scales(name):
     torch.manual_seed(0)
     bb = build_backbone(name)

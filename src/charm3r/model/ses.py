@@ -72,18 +72,20 @@ class SESConv2d(nn.Module):
     Parameters ``weight (C_out, C_in / groups, effective_size**2)``: the basis coefficients, shared
     by all scales; the kernel at scale ``s`` is ``weight @ basis[s]``. Stride, dilation and groups as
     in ``nn.Conv2d``; the padding keeps the output size of a ``effective_size`` convolution with
-    padding ``effective_size // 2``.
+    padding ``effective_size // 2``, or with ``same_pad`` TensorFlow's "same" padding (as timm's
+    ``Conv2dSame``: the odd pixel after, not before), both widened by the larger kernel's margin.
     """
 
     def __init__(self, in_channels: int, out_channels: int, *, scales=CARLA_SCALES, effective_size: int = 3,
                  kernel_size: int | None = None, stride=1, dilation=1, groups: int = 1, bias: bool = True,
-                 base_width: float | None = None):
+                 base_width: float | None = None, same_pad: bool = False):
         super().__init__()
         if in_channels % groups or out_channels % groups:
             raise ValueError(f"channels {in_channels}->{out_channels} not divisible by groups {groups}")
         self.in_channels, self.out_channels, self.groups = in_channels, out_channels, groups
         self.scales = tuple(float(s) for s in scales)
         self.stride, self.dilation = stride, dilation
+        self.effective_size, self.same_pad = effective_size, same_pad
         self.kernel_size = effective_size + 4 if kernel_size is None else kernel_size
         self.register_buffer("basis", hermite_gaussian_basis(self.scales, effective_size=effective_size,
                                                              kernel_size=self.kernel_size,
@@ -107,6 +109,14 @@ class SESConv2d(nn.Module):
         if x.shape[0] % S:
             raise ValueError(f"batch {x.shape[0]} is not a multiple of the {S} scales")
         pad = self.dilation * (self.kernel_size - 1) // 2
+        if self.same_pad:
+            from timm.layers import get_same_padding
+
+            margin = self.dilation * (self.kernel_size - self.effective_size) // 2
+            ph, pw = (get_same_padding(n, self.effective_size, s, self.dilation)
+                      for n, s in zip(x.shape[-2:], _pair(self.stride)))
+            x = F.pad(x, (pw // 2 + margin, pw - pw // 2 + margin, ph // 2 + margin, ph - ph // 2 + margin))
+            pad = 0
         w = self.kernels()
         xs = x.unflatten(0, (-1, S))
         ys = [F.conv2d(xs[:, s], w[s], self.bias, stride=self.stride, padding=pad, dilation=self.dilation,
@@ -115,21 +125,31 @@ class SESConv2d(nn.Module):
 
     def extra_repr(self) -> str:
         return (f"{self.in_channels}, {self.out_channels}, scales={self.scales}, kernel_size={self.kernel_size}, "
-                f"stride={self.stride}, groups={self.groups}, bias={self.bias is not None}")
+                f"stride={self.stride}, groups={self.groups}, bias={self.bias is not None}"
+                + (", same_pad=True" if self.same_pad else ""))
+
+
+def _pair(v) -> tuple:
+    return tuple(v) if isinstance(v, (tuple, list)) else (v, v)
 
 
 def ses_convert(module: nn.Module, *, scales=CARLA_SCALES) -> nn.Module:
     """Replace, in place, every ``k x k`` ``nn.Conv2d`` (``k > 1``, square) of ``module`` by an
     :class:`SESConv2d` of effective size ``k`` with the same channels, stride, dilation, groups and
-    bias. Returns ``module``; the result takes and gives ``(B*S, C, H, W)``."""
+    bias; timm's ``Conv2dSame`` (the ``tf_`` models' strided convolutions) keeps its TensorFlow
+    padding. Returns ``module``; the result takes and gives ``(B*S, C, H, W)``."""
+    from timm.layers import Conv2dSame
+
     for name, child in module.named_children():
         if isinstance(child, nn.Conv2d) and max(child.kernel_size) > 1:
             k = child.kernel_size
-            if k[0] != k[1] or child.padding_mode != "zeros" or child.padding != (k[0] // 2 * child.dilation[0],) * 2:
+            tf_same = isinstance(child, Conv2dSame) and child.padding == (0, 0)
+            if k[0] != k[1] or child.padding_mode != "zeros" or child.dilation[0] != child.dilation[1] or (
+                    not tf_same and child.padding != (k[0] // 2 * child.dilation[0],) * 2):
                 raise ValueError(f"cannot make {name} ({child}) scale-equivariant: needs a square, 'same'-padded kernel")
             setattr(module, name, SESConv2d(child.in_channels, child.out_channels, scales=scales,
                                             effective_size=k[0], stride=child.stride, dilation=child.dilation[0],
-                                            groups=child.groups, bias=child.bias is not None))
+                                            groups=child.groups, bias=child.bias is not None, same_pad=tf_same))
         else:
             ses_convert(child, scales=scales)
     return module
