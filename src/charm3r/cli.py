@@ -217,6 +217,30 @@ def _cmd_compare(args) -> int:
     return 0
 
 
+def _cmd_ship(args) -> int:
+    from .study.shipped import ship_model
+
+    pt, card = ship_model(args.checkpoint, args.out, data_root=args.data, command=args.command,
+                          title=args.title or Path(args.out).stem, work=args.work, device=args.device,
+                          progress=not args.quiet)
+    print(card.read_text())
+    print(f"{pt} ({pt.stat().st_size / 1e6:.1f} MB), {card}", file=sys.stderr)
+    return 0
+
+
+def _cmd_heights(args) -> int:
+    from .study.recipe import parse_named
+    from .study.shipped import height_table
+
+    heights = "all" if args.heights == "all" else _int_list(args.heights, "--heights")
+    height_table(parse_named(args.models), args.data, args.out, heights=heights, device=args.device,
+                 progress=not args.quiet)
+    out = Path(args.out)
+    print((out / "by_height.md").read_text())
+    print(f"results: {out / 'results.csv'}; MDE plot: {out / 'mde.png'}")
+    return 0
+
+
 def _cmd_export(args) -> int:
     from .engine.onnx import export_onnx
 
@@ -393,6 +417,30 @@ def _add_compare(sub) -> None:
     co.set_defaults(func=_cmd_compare)
 
 
+def _add_ship(sub) -> None:
+    sh = sub.add_parser("ship", help="a trained model in half precision with its model card (models/)")
+    sh.add_argument("checkpoint", help="a trained model.pt")
+    sh.add_argument("--out", required=True, help="the .pt to write, e.g. models/charm3r-recipe-s0.pt (card: .md)")
+    sh.add_argument("--data", required=True, help="multi-height dataset whose val split the card reports")
+    sh.add_argument("--command", required=True, help="the command that trained it, for the card")
+    sh.add_argument("--title", default=None, help="the card's title (default: the file's name)")
+    sh.add_argument("--work", default=None, help="where the card's tests are kept (default runs/ship/NAME)")
+    sh.add_argument("--device", default="auto")
+    sh.add_argument("--quiet", action="store_true")
+    sh.set_defaults(func=_cmd_ship)
+
+
+def _add_heights(sub) -> None:
+    he = sub.add_parser("heights", help="named models at every height of a dataset: table and MDE plot")
+    he.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
+    he.add_argument("--data", required=True, help="multi-height dataset root (its val split is tested)")
+    he.add_argument("--heights", default="all", help="'all' (default) or comma-separated inches")
+    he.add_argument("--out", required=True, help="folder for results.csv, by_height.md, mde.png (tests reused)")
+    he.add_argument("--device", default="auto")
+    he.add_argument("--quiet", action="store_true")
+    he.set_defaults(func=_cmd_heights)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="charm3r", description="charm3r: monocular 3D detection that stays accurate when the camera height changes (CHARM3R, ICCV 2025). Each command below has its own --help.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -406,6 +454,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep(sub)
     _add_curve(sub)
     _add_compare(sub)
+    _add_ship(sub)
+    _add_heights(sub)
     return p
 
 
@@ -428,7 +478,8 @@ def _log_to_stderr(*, quiet: bool) -> None:
 OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {"json": "file"},
            "train": {"out": "folder"}, "test": {"out": "folder"}, "predict": {"out": "folder"},
            "sweep": {"out": "folder"}, "curve": {"out": "file", "plot": "file"},
-           "compare": {"out": "file", "work": "folder"}, "export": {"out": "file"}}
+           "compare": {"out": "file", "work": "folder"}, "export": {"out": "file"},
+           "ship": {"out": "file", "work": "folder"}, "heights": {"out": "folder"}}
 
 
 def main(argv: list[str] | None = None) -> int:
