@@ -44,13 +44,16 @@ from charm3r.engine.height import fit_heights, ground_objects, with_heights
 from charm3r.geometry import BASE_HEIGHT_M, PAPER_DH_INCHES
 from charm3r.train import model_from_checkpoint
 
-COLUMNS = ("dh_inches", "height_m", "frames", "folder_class_err_cm", "folder_predicted_err_cm",
-           "image_class_median_abs_err_cm", "image_predicted_median_abs_err_cm", "image_fallbacks",
+READINGS = ("class", "predicted", "box")  # charm3r.engine.height's ways to read an object
+COLUMNS = ("dh_inches", "height_m", "frames", *(f"folder_{r}_err_cm" for r in READINGS),
+           *(f"image_{r}_median_abs_err_cm" for r in READINGS), "image_fallbacks",
            "folder_pitch_deg", "source_ap3d_50", "charm3r_ap3d_50_known", "charm3r_ap3d_50_estimated")
+CACHE_VERSION = b"2"  # 2: AP3D@0.5 (version 1 read the strict preset's 0.7 column), the box reading, score2d
 
 
 def ap50(doc: dict) -> float:
-    return float(doc["results"]["Car"]["3d"]["moderate"]) if "results" in doc else float("nan")
+    """Car AP3D@0.5, AP40 Moderate (``run_test``'s ``car_moderate``), percent."""
+    return float(doc["car_moderate"]["ap3d_50"])
 
 
 def one_height(dh: int, model, cfg, source, data: Path, best_prior: str, frames: int | None) -> dict:
@@ -60,14 +63,14 @@ def one_height(dh: int, model, cfg, source, data: Path, best_prior: str, frames:
     objs = ground_objects(model, samples, **kw)
     row = {"dh_inches": dh, "height_m": round(H, 4), "frames": len(samples)}
     est = {}
-    for prior in ("class", "predicted"):
+    for prior in READINGS:
         folder = fit_heights(objs, samples, pooled=True, prior=prior, fallback_m=BASE_HEIGHT_M)
         image = fit_heights(objs, samples, pooled=False, prior=prior, fallback_m=BASE_HEIGHT_M)
         est[prior] = folder
         row[f"folder_{prior}_err_cm"] = round(100 * (folder[0].height_m - H), 2)
         row[f"image_{prior}_median_abs_err_cm"] = round(100 * float(np.median(
             [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2)
-        if prior == "class":
+        if prior == best_prior:
             row["image_fallbacks"] = sum(e.fallback for e in image)
     row["folder_pitch_deg"] = round(float(np.degrees(est[best_prior][0].pitch_rad(samples[0].camera.K[1, 1],
                                                                                   samples[0].camera.K[1, 2]))), 3)
@@ -118,7 +121,7 @@ def gt_heights(data: Path, heights) -> list[dict]:
     class mean heights, and the GT bottom centres with their vertical axes (the model's-geometry
     reading had the model been perfect); Car, Pedestrian, Cyclist of Moderate's size rules."""
     from charm3r.data.kitti import shift_objects
-    from charm3r.geometry import fit_camera_height, project_points
+    from charm3r.geometry import fit_box_camera_height, fit_camera_height, project_points
     from charm3r.model.detector import MEAN_SIZES_HWL
     from charm3r.model import CLASS_NAMES
 
@@ -126,6 +129,7 @@ def gt_heights(data: Path, heights) -> list[dict]:
     for dh in heights:
         ds = MultiHeightDataset(data, split="val", dh_inches=dh)
         reads = {"box_gt_height": ([], [], []), "box_class_height": ([], [], []), "bottom_centre_axis": ([], [], [])}
+        boxes = ([], [], [], [])  # the box reading with the GT size and heading: bottom, top, h3d, half depth
         for s in ds:
             K = s.camera.K
             for o in shift_objects(s.objects, s.calib.offset_m):
@@ -139,10 +143,19 @@ def gt_heights(data: Path, heights) -> list[dict]:
                                    ("bottom_centre_axis", (v_b, v_b - v_t, o.dims_hwl[0]))):
                     for lst, v in zip(reads[name], vals):
                         lst.append(v)
+                W, Hh = s.image.shape[1], s.image.shape[0]
+                if o.box2d[0] > 2 and o.box2d[1] > 2 and o.box2d[2] < W - 3 and o.box2d[3] < Hh - 3:
+                    h, w, l_ = o.dims_hwl
+                    half = l_ / 2 * abs(np.sin(o.rotation_y)) + w / 2 * abs(np.cos(o.rotation_y))
+                    for lst, v in zip(boxes, (o.box2d[3], o.box2d[1], h, half)):
+                        lst.append(v)
         H, cy = ds[0].cam_height_m, ds[0].camera.K[1, 2]
         row = {"dh_inches": dh, "height_m": round(H, 4), "objects": len(reads["box_gt_height"][0])}
         for name, (v, h2d, h3d) in reads.items():
             row[f"{name}_err_cm"] = round(100 * (fit_camera_height(np.array(v) - cy, h2d, h3d).height_m - H), 2)
+        v, top, h3d, half = (np.array(a) for a in boxes)
+        box = fit_box_camera_height(v - cy, top - cy, h3d, half, ds[0].camera.K[1, 1])
+        row["box_3d_gt_size_err_cm"] = round(100 * (box.height_m - H), 2)
         rows.append(row)
     return rows
 
@@ -155,7 +168,7 @@ def main() -> int:
     p.add_argument("--data", default=None, help="default data/recipe (heights) or data/pitch3 (pitch)")
     p.add_argument("--out", default="docs/results/deploy")
     p.add_argument("--heights", default=None, help="default: every height of the paper (heights), -27,0,30 (pitch)")
-    p.add_argument("--prior", default="class", choices=("class", "predicted"),
+    p.add_argument("--prior", default="class", choices=READINGS,
                    help="heights: the estimate CHARM3R's AP is measured with (default class)")
     p.add_argument("--frames", type=int, default=None, help="heights: only the first N validation frames (a quick look)")
     args = p.parse_args()
@@ -172,7 +185,8 @@ def main() -> int:
     model, cfg = model_from_checkpoint(args.charm3r)
     # the rows kept for resuming belong to this checkpoint (and Source's) and these data
     key = hashlib.sha256(Path(args.charm3r).read_bytes() + (Path(args.source).read_bytes() if args.source else b"")
-                         + str(args.data).encode() + str(args.frames).encode() + args.prior.encode()).hexdigest()[:12]
+                         + str(args.data).encode() + str(args.frames).encode() + args.prior.encode()
+                         + CACHE_VERSION).hexdigest()[:12]
     rows_dir = out / "rows" / key
     if args.what == "pitch":
         data = Path(args.data or "data/pitch3")

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from charm3r.geometry import Camera, ground_depth_lemma1, ground_depth_pitch, pitch_rotation, project_points
-from charm3r.geometry.height import fit_camera_height
+from charm3r.geometry import box2d_of_corners, box3d_corners
+from charm3r.geometry.height import box_camera_heights, fit_box_camera_height, fit_camera_height
 
 K = np.array([[353.9, 0.0, 224.0], [0.0, 353.9, 80.0], [0.0, 0.0, 1.0]])
 finite = dict(allow_nan=False, allow_infinity=False)
@@ -63,6 +64,55 @@ def test_pitched_camera_gives_its_pitch_and_height(pitch_deg, H):
     est = fit_camera_height(v, h2d, h3d)
     assert math.degrees(est.pitch_rad(K[1, 1], K[1, 2])) == pytest.approx(pitch_deg, abs=0.05)
     assert est.height_m == pytest.approx(H, abs=0.01)
+
+
+def boxes_on_the_ground(rng, n, H, K_):
+    """2D boxes of random 3D boxes (cars to vans, any heading) on the ground before a level camera of
+    height ``H``: (v_bottom, v_top, h3d, half depth extent)."""
+    dims = np.stack([rng.uniform(1.3, 2.2, n), rng.uniform(1.5, 2.0, n), rng.uniform(3.5, 5.5, n)], 1)
+    ry = rng.uniform(-np.pi, np.pi, n)
+    loc = np.stack([rng.uniform(-8, 8, n), np.full(n, H), rng.uniform(8, 50, n)], 1)
+    box, ok = box2d_of_corners(box3d_corners(loc, dims, ry), K_)
+    assert ok.all()
+    half = dims[:, 2] / 2 * np.abs(np.sin(ry)) + dims[:, 1] / 2 * np.abs(np.cos(ry))
+    return box[:, 3], box[:, 1], dims[:, 0], half
+
+
+@pytest.mark.parametrize("H", [1.511 - 0.686, 1.511, 1.511 + 0.762])  # below, about at and above the roofs
+def test_box_reading_is_exact_on_the_boxes_of_3d_boxes(H):
+    K2 = K.copy()
+    K2[1, 2] = 97.3
+    v, top, h3d, half = boxes_on_the_ground(np.random.default_rng(3), 60, H, K2)
+    per = box_camera_heights(v - 97.3, top - 97.3, h3d, half, K2[1, 1])
+    np.testing.assert_allclose(per, H, atol=1e-9)
+    level = fit_box_camera_height(v, top, h3d, half, K2[1, 1], horizon=97.3)
+    assert level.height_m == pytest.approx(H, abs=1e-9) and not level.fallback
+    # the horizon unknown: found where the objects agree, to a thousandth of a pixel
+    est = fit_box_camera_height(v, top, h3d, half, K2[1, 1])
+    assert est.horizon_v == pytest.approx(97.3, abs=1e-3) and est.height_m == pytest.approx(H, abs=1e-4)
+    # the segment's line on the same boxes: biased where the camera looks down on the roofs
+    line = fit_camera_height(v, v - top, h3d)
+    if H > 2.2:
+        assert abs(line.height_m - H) > 0.05
+
+
+def test_box_reading_on_noisy_boxes():
+    # 1 px box noise: the horizon within half a pixel and with it the height within 3 cm (0.4 px
+    # of horizon is 2.7 cm here); with the horizon known, within 1 cm and the stated spread
+    rng = np.random.default_rng(4)
+    H = 2.273
+    v, top, h3d, half = boxes_on_the_ground(rng, 400, H, K)
+    v, top = v + rng.normal(0, 1.0, 400), top + rng.normal(0, 1.0, 400)
+    est = fit_box_camera_height(v, top, h3d, half, K[1, 1])
+    assert abs(est.height_m - H) < 0.03 and abs(est.horizon_v - 80.0) < 0.5
+    level = fit_box_camera_height(v, top, h3d, half, K[1, 1], horizon=80.0)
+    assert abs(level.height_m - H) < 0.01 and abs(level.height_m - H) < 4 * level.height_se_m
+    # one prior for heights that scatter +-25%: with the horizon known the scatter averages out; fitting
+    # the horizon too it does not (errors in the regressor bias both fits), so a folder fit wants
+    # the objects' own heights
+    prior = np.full(400, 1.75)
+    assert abs(fit_box_camera_height(v, top, prior, half, K[1, 1], horizon=80.0).height_m - H) < 0.01
+    assert abs(fit_camera_height(v, v - top, prior).height_m - H) > 0.2
 
 
 def test_too_few_objects_fall_back_to_the_default():

@@ -351,9 +351,10 @@ def _add_predict(sub) -> None:
     pr.add_argument("--height-from", choices=("folder", "image"), default="folder",
                     help="with --camera-height auto: one height for the whole folder (one camera; fits the "
                          "horizon and pitch too) or one per image (default folder)")
-    pr.add_argument("--height-prior", choices=("class", "predicted"), default="class",
-                    help="with --camera-height auto: the objects' 3D heights, the class means or the "
-                         "model's predicted heights (default class)")
+    pr.add_argument("--height-prior", choices=("class", "predicted", "box"), default="class",
+                    help="with --camera-height auto: how an object is read: its 2D box with the class's mean "
+                         "height (class), the model's bottom centre and 3D height (predicted), or its 2D box "
+                         "with the predicted size and heading, corrected for the box's depth (box); default class")
     pr.add_argument("--height-min-score", type=float, default=0.3,
                     help="with --camera-height auto: the detections behind the estimate (default 0.3)")
     pr.add_argument("--fallback-height", default=None, metavar="H",

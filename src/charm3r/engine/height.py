@@ -6,12 +6,21 @@ the model is given (only the ground branch and the fused depth do), so one pass 
 height gives them, :func:`charm3r.geometry.fit_camera_height` turns them into a height (and horizon),
 and a second pass detects with it (:func:`predict_with_estimated_height`).
 
-Per detection (:func:`ground_objects`) either the 2D box's bottom edge and height with the class's
-mean 3D height (``prior="class"``: single-view metrology as Hoiem et al. wrote it) or the model's
-own bottom centre, vertical axis and 3D height (``prior="predicted"``). A fit over a whole folder (``pooled``: one camera, one mount) fits the
-horizon too, hence the pitch; one image's few objects fit the height with the level camera's horizon
-(the principal point's row). Where too few objects are found the fit falls back: from the horizon fit
-to the level one, then to ``fallback_m``, and says so.
+Per detection (:func:`ground_objects`) one of three readings:
+
+- ``class``: the 2D box's bottom edge and height with the class's mean 3D height (single-view
+  metrology as Hoiem et al. wrote it);
+- ``predicted``: the model's own bottom centre, vertical axis and 3D height;
+- ``box``: the 2D box's bottom and top edges with the model's predicted dimensions and heading,
+  corrected for the 3D box's depth extent (:func:`charm3r.geometry.box_camera_heights`, exact for
+  true boxes); boxes cut by the image border are left out.
+
+Detections count when their 2D confidence (``score2d``, the heatmap score) reaches ``min_score``:
+the 3D score also holds the depth's uncertainty, which says nothing of the box. A fit over a
+whole folder (``pooled``: one camera, one mount) fits the horizon too, hence the pitch; one
+image's few objects fit the height with the level camera's horizon (the principal point's row).
+Where too few objects are found the fit falls back: from the horizon fit to the level one, then to
+``fallback_m``, and says so.
 """
 
 from __future__ import annotations
@@ -22,22 +31,25 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..data import Sample
-from ..geometry import HeightEstimate, fit_camera_height
+from ..geometry import HeightEstimate, fit_box_camera_height, fit_camera_height
 from ..model import CLASS_NAMES
 from .inference import predict_samples
 
-PRIORS = ("class", "predicted")
-MIN_SCORE = 0.3  # detections behind a height estimate
+PRIORS = ("class", "predicted", "box")
+MIN_SCORE = 0.3  # the 2D confidence of the detections behind a height estimate
+BORDER_PX = 2.0  # a box this close to the image's edge may be cut by it
 
 
 def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw) -> list[dict]:
-    """Per sample, its confident detections as arrays of the two ways to read an object's line
-    ``v_bottom = v_h + H h2d / h3d`` (rows relative to the principal point, original pixels):
+    """Per sample, the arrays of each reading (module docstring) of its detections whose ``score2d``
+    is at least ``min_score``, rows relative to the principal point in original pixels:
 
-    - ``class``: the 2D box's bottom edge and height, and the class's mean 3D height;
-    - ``predicted``: the model's bottom centre ``v_b`` (its ground branch's pixel), the image
+    - ``class``, ``predicted``: ``(v_bottom, h2d, h3d)`` of the line ``v_bottom = v_h + H h2d / h3d``;
+      ``predicted`` takes the model's bottom centre ``v_b`` (its ground branch's pixel) and the image
       height of the object's vertical axis ``2 (v_b - v_c)`` (``v_c`` the projected 3D centre: the
-      centre stands above the bottom centre at the same depth) and the predicted 3D height.
+      centre stands above the bottom centre at the same depth);
+    - ``box``: ``(v_bottom, v_top, h3d, half_depth_m, fy)`` of
+      :func:`charm3r.geometry.fit_box_camera_height`.
 
     ``predict_kw`` goes to :func:`predict_samples`."""
     from ..data.augment import scale_shift_affine
@@ -47,22 +59,35 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw
     for s, objects, det in predict_samples(model, samples, extras=True, **predict_kw):
         h, w = s.image.shape[:2]
         A = scale_shift_affine((w, h), predict_kw["input_wh"])
-        keep = (det["score"] >= min_score).numpy()
+        keep = (det["score2d"] >= min_score).numpy()
         objs = [o for o, k in zip(objects, keep) if k]
         box = np.array([o.box2d for o in objs]).reshape(-1, 4)
         v_b = (det["v_b"].double().numpy()[keep] - A[1, 2]) / A[1, 1]
         v_c = (det["uv_c"][:, 1].double().numpy()[keep] - A[1, 2]) / A[1, 1]
-        cy = s.camera.K[1, 2]
+        dims = det["dims_hwl"].double().numpy()[keep].reshape(-1, 3)
+        ry = np.array([o.rotation_y for o in objs])
+        half_depth = dims[:, 2] / 2 * np.abs(np.sin(ry)) + dims[:, 1] / 2 * np.abs(np.cos(ry))
+        inside = ((box[:, 0] > BORDER_PX) & (box[:, 1] > BORDER_PX) & (box[:, 2] < w - 1 - BORDER_PX)
+                  & (box[:, 3] < h - 1 - BORDER_PX))
+        cy, fy = s.camera.K[1, 2], s.camera.K[1, 1]
         out.append({"class": (box[:, 3] - cy, box[:, 3] - box[:, 1], np.array([class_h[o.cls] for o in objs])),
-                    "predicted": (v_b - cy, 2 * (v_b - v_c), det["dims_hwl"][:, 0].double().numpy()[keep])})
+                    "predicted": (v_b - cy, 2 * (v_b - v_c), dims[:, 0]),
+                    "box": (box[inside, 3] - cy, box[inside, 1] - cy, dims[inside, 0], half_depth[inside],
+                            np.full(int(inside.sum()), fy))})
     return out
 
 
-def _fit(y, h2d, h3d, fallback_m: float) -> HeightEstimate:
+def _fit(reading, fallback_m: float) -> HeightEstimate:
     """The horizon fit, else the level camera's, else the fallback (rows relative to ``cy``)."""
-    est = fit_camera_height(y, h2d, h3d)
+    def fit(horizon=None):
+        if len(reading) == 5:  # the box reading: one focal length per folder
+            v, top, h3d, half, fy = reading
+            return fit_box_camera_height(v, top, h3d, half, float(fy[0]) if len(fy) else 1.0, horizon=horizon)
+        return fit_camera_height(*reading, horizon=horizon)
+
+    est = fit()
     if est.fallback:
-        est = fit_camera_height(y, h2d, h3d, horizon=0.0)
+        est = fit(horizon=0.0)
     if est.fallback:
         est = dataclasses.replace(est, height_m=fallback_m, horizon_v=0.0)
     return est
@@ -75,10 +100,11 @@ def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool 
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     if pooled:
-        cat = [np.concatenate([p[prior][k] for p in objects]) if objects else np.zeros(0) for k in range(3)]
-        ests = [_fit(*cat, fallback_m)] * len(objects)
+        n = len(objects[0][prior]) if objects else 3
+        cat = [np.concatenate([p[prior][k] for p in objects]) if objects else np.zeros(0) for k in range(n)]
+        ests = [_fit(cat, fallback_m)] * len(objects)
     else:
-        ests = [_fit(*p[prior], fallback_m) for p in objects]
+        ests = [_fit(p[prior], fallback_m) for p in objects]
     return [dataclasses.replace(e, horizon_v=e.horizon_v + float(s.camera.K[1, 2])) for e, s in zip(ests, samples)]
 
 

@@ -113,6 +113,10 @@ class OnnxDetector:
         missing = {"input_wh", "topk", "mean_sizes"} - set(meta)
         if missing:
             raise Charm3rError(f"{path}: not written by charm3r export (no {', '.join(sorted(missing))} metadata)")
+        have = {o.name for o in self.session.get_outputs()}
+        if set(DETECTION_KEYS) - have:
+            raise Charm3rError(f"{path}: written by an older charm3r export (no "
+                               f"{', '.join(k for k in DETECTION_KEYS if k not in have)} output); export it again")
         self.meta = meta
         self.input_wh = tuple(meta["input_wh"])
         self.topk = int(meta["topk"])

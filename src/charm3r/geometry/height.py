@@ -14,6 +14,20 @@ standard deviations of that line); with ``horizon`` given (a level camera: the p
 row) only the slope is fitted, ``H = median((v_bottom - v_h) / x)``, far steadier on the few
 objects of one image. The horizon gives the pitch: ``pitch = atan((cy - v_h) / fy)`` (positive
 looking down). For a pitched camera the line holds to first order in the pitch.
+
+A 2D box is not a vertical segment: it bounds the projected 3D box, whose nearest bottom corner
+sets its bottom edge. :func:`box_camera_heights` is exact for such boxes seen by a level camera.
+With ``e`` the half extent of the object's footprint along the optical axis (``l/2 |sin ry| +
+w/2 |cos ry|``), ``b`` and ``t`` the box's bottom and top rows below the horizon and ``f`` the focal
+length: the bottom edge is the near corners' ``b = f H / (z - e)``. The top edge is the far top
+corners' ``t = f (H - h3d) / (z + e)`` when the camera is above the object, and the near ones'
+when it is below; eliminating ``z``::
+
+    H = h3d b / (b - t)                           (camera below the top: the segment's formula)
+    H = (2 e t + f h3d) b / (f (b - t))           (camera above it)
+
+:func:`fit_box_camera_height` fits the horizon by the line (the box tops and bottoms' common
+intercept) and then the height with this correction.
 """
 
 from __future__ import annotations
@@ -57,6 +71,86 @@ def _theil_sen(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     return slope, float(np.median(y - slope * x))
 
 
+def _robust_mean(values: np.ndarray) -> tuple[float, float, int]:
+    """The mean of the values within ``INLIER_SIGMAS`` robust deviations of their median, its
+    standard error and how many values it holds."""
+    med = float(np.median(values))
+    spread = _MAD_TO_SIGMA * float(np.median(np.abs(values - med)))
+    inl = np.abs(values - med) <= INLIER_SIGMAS * spread if spread > 0 else np.ones(len(values), bool)
+    se = float(np.std(values[inl], ddof=1) / math.sqrt(inl.sum())) if inl.sum() > 1 else float("nan")
+    return float(np.mean(values[inl])), se, int(inl.sum())
+
+
+def box_camera_heights(b, t, h3d, half_depth_m, fy: float) -> np.ndarray:
+    """Per object, the height of a level camera from its 2D box (module docstring).
+
+    Args:
+        b, t: ``(N,)`` the box's bottom and top rows minus the horizon row, pixels.
+        h3d: ``(N,)`` the objects' 3D heights, metres.
+        half_depth_m: ``(N,)`` half the extent of each footprint along the optical axis, metres
+            (0: a vertical segment, the formula of :func:`fit_camera_height`).
+        fy: the focal length, pixels.
+
+    >>> import numpy as np
+    >>> # a 1.5 m tall car 2 m deep (e = 1), its near corners at 9 m, the camera 2 m up, f = 100 px
+    >>> b, t = 100 * 2.0 / 9, 100 * (2.0 - 1.5) / 11
+    >>> float(box_camera_heights(b, t, 1.5, 1.0, 100.0)[0])  # doctest: +ELLIPSIS
+    2.0000...
+    >>> round(float(box_camera_heights(b, t, 1.5, 0.0, 100.0)[0]), 3)  # the segment's formula is short
+    1.886
+    """
+    b, t, h, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (b, t, h3d, half_depth_m))
+    segment = h * b / (b - t)
+    above = (2 * e * t + fy * h) * b / (fy * (b - t))
+    return np.where(segment > h, above, segment)
+
+
+def fit_box_camera_height(v_bottom, v_top, h3d, half_depth_m, fy: float, *, horizon: float | None = None,
+                          min_objects: int | None = None, default_height_m: float | None = None,
+                          default_horizon: float | None = None) -> HeightEstimate:
+    """:func:`fit_camera_height` for 2D boxes of 3D boxes (:func:`box_camera_heights`): the horizon
+    from the line fit (unless given), then the robust mean of the objects' corrected heights.
+    ``v_bottom``, ``v_top``: the boxes' bottom and top rows, pixels; the rest as
+    :func:`box_camera_heights`; fallbacks as :func:`fit_camera_height`."""
+    v, top, h3, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (v_bottom, v_top, h3d, half_depth_m))
+    if not (len(v) == len(top) == len(h3) == len(e)):
+        raise ValueError(f"v_bottom, v_top, h3d and half_depth_m differ in length: {len(v)}, {len(top)}, "
+                         f"{len(h3)}, {len(e)}")
+    line = fit_camera_height(v, v - top, h3, horizon=horizon, min_objects=min_objects,
+                             default_height_m=default_height_m, default_horizon=default_horizon)
+    if line.fallback:
+        return line
+    ok = np.isfinite(v) & np.isfinite(top) & np.isfinite(h3) & np.isfinite(e) & (v > top) & (h3 > 0) & (e >= 0)
+    v_h = line.horizon_v if horizon is not None else _horizon_of_least_spread(v[ok], top[ok], h3[ok], e[ok], fy,
+                                                                               line.horizon_v)
+    ok &= v > v_h  # a bottom edge above the horizon is not on the ground before the camera
+    if ok.sum() < max(2, line.n_used // 2):
+        return line
+    H, se, n_used = _robust_mean(box_camera_heights(v[ok] - v_h, top[ok] - v_h, h3[ok], e[ok], fy))
+    return HeightEstimate(H, v_h, se, line.horizon_se_px, len(v), n_used)
+
+
+def _horizon_of_least_spread(v, top, h3d, e, fy: float, start: float, *, reach_px: float = 20.0) -> float:
+    """The horizon row at which the objects' corrected heights agree best (least median absolute
+    deviation relative to their median: a horizon lower in the image shrinks every height), searched on ever finer grids around ``start`` (the line fit's horizon, which the
+    boxes' depth extent biases). At the true horizon of noise-free boxes every object gives the
+    same height."""
+    def spread(v_h):
+        ok = v > v_h + 1.0
+        if ok.sum() < 2:
+            return np.inf
+        H = box_camera_heights(v[ok] - v_h, top[ok] - v_h, h3d[ok], e[ok], fy)
+        med = float(np.median(H))
+        return float(np.median(np.abs(H - med))) / med if med > 0 else np.inf  # relative: scale-free
+
+    best, step = start, reach_px / 40
+    for _ in range(4):  # 81 points a round, each round 40x finer: 0.5 px, 1/80 px, ...
+        grid = best + step * np.arange(-40, 41)
+        best = float(grid[int(np.argmin([spread(g) for g in grid]))])
+        step /= 40
+    return best
+
+
 def fit_camera_height(v_bottom, h2d, h3d, *, horizon: float | None = None, min_objects: int | None = None,
                       default_height_m: float | None = None, default_horizon: float | None = None) -> HeightEstimate:
     """The camera height (and horizon row, unless ``horizon`` is given) from objects on the ground.
@@ -87,13 +181,8 @@ def fit_camera_height(v_bottom, h2d, h3d, *, horizon: float | None = None, min_o
                               nan, nan, len(v), 0, fallback=True,
                               reason=f"{len(x)} usable objects, fewer than the {need} a fit needs")
     if horizon is not None:
-        ratios = (y - horizon) / x
-        H = float(np.median(ratios))
-        spread = _MAD_TO_SIGMA * float(np.median(np.abs(ratios - H)))
-        inl = np.abs(ratios - H) <= INLIER_SIGMAS * spread if spread > 0 else np.ones(len(x), bool)
-        H = float(np.mean(ratios[inl]))
-        se = float(np.std(ratios[inl], ddof=1) / math.sqrt(inl.sum())) if inl.sum() > 1 else float("nan")
-        return HeightEstimate(H, float(horizon), se, 0.0, len(v), int(inl.sum()))
+        H, se, n_used = _robust_mean((y - horizon) / x)
+        return HeightEstimate(H, float(horizon), se, 0.0, len(v), n_used)
     slope, icpt = _theil_sen(x, y)
     res = y - (icpt + slope * x)
     spread = _MAD_TO_SIGMA * float(np.median(np.abs(res)))

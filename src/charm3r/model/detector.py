@@ -155,7 +155,7 @@ def _exporting() -> bool:
 
 
 # what detect_dense returns, in this order (the outputs of the exported ONNX graph)
-DETECTION_KEYS = ("cls", "score", "box2d", "uv_c", "z", "dims_hwl", "alpha", "z_reg", "z_ground", "v_b")
+DETECTION_KEYS = ("cls", "score", "box2d", "uv_c", "z", "dims_hwl", "alpha", "z_reg", "z_ground", "v_b", "score2d")
 
 
 def split_detections(dense: dict, score_threshold: float) -> list[dict]:
@@ -302,7 +302,8 @@ class Detector(nn.Module):
         :data:`DETECTION_KEYS` (no score threshold: fixed shapes, the graph ``charm3r export`` writes).
 
         Peaks of the heatmap (3x3 max-pool, top-``topk``) give 2D boxes and classes; the ROI head gives
-        the 3D outputs. ``score = heatmap score x exp(-sigma)``, sigma the depth's standard deviation.
+        the 3D outputs. ``score = heatmap score x exp(-sigma)``, sigma the depth's standard deviation;
+        ``score2d`` is the heatmap score alone (the 2D box's confidence).
         """
         feat = self.forward_features(images, K, cam_height_m)
         with self._float32(feat):
@@ -321,7 +322,7 @@ class Detector(nn.Module):
             alpha = decode_heading(r.heading)
         per = {"cls": cls.reshape(-1), "score": score, "box2d": boxes.reshape(-1, 4),
                "uv_c": torch.stack([r.u_c, r.v_c], 1), "z": r.z, "dims_hwl": r.dims_hwl, "alpha": alpha,
-               "z_reg": r.z_reg, "z_ground": r.z_ground, "v_b": r.v_b}
+               "z_reg": r.z_reg, "z_ground": r.z_ground, "v_b": r.v_b, "score2d": heat.reshape(-1)}
         return {key: per[key].reshape(B, k, *per[key].shape[1:]) for key in DETECTION_KEYS}
 
     @torch.no_grad()
@@ -329,7 +330,8 @@ class Detector(nn.Module):
                cam_pitch_rad=None) -> list[dict]:
         """Detections of each image, in input-image pixels and camera-frame metres: per image
         ``{"cls", "score", "box2d" (k, 4), "uv_c" (k, 2), "z", "dims_hwl" (k, 3), "alpha", "z_reg",
-        "z_ground", "v_b"}`` tensors (``v_b``: the bottom centre's row, the ground branch's pixel) of
+        "z_ground", "v_b", "score2d"}`` tensors (``v_b``: the bottom centre's row, the ground branch's
+        pixel; ``score2d``: the heatmap score) of
         the :meth:`detect_dense` peaks kept where ``score > score_threshold``.
         """
         return split_detections(self.detect_dense(images, K, cam_height_m, topk=topk, cam_pitch_rad=cam_pitch_rad),
