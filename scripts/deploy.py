@@ -5,6 +5,7 @@
     .venv/bin/python scripts/deploy.py pitch --charm3r RUN/model.pt [--data data/pitch3]
         [--out docs/results/deploy] [--heights -27,0,30]
     .venv/bin/python scripts/deploy.py gt-heights [--data data/recipe] [--heights -27,0,30]
+    .venv/bin/python scripts/deploy.py matched --charm3r RUN/model.pt [--data data/recipe] [--heights -27,0,30]
 
 ``heights``: for each height change of the dataset's validation split, the detections of the
 CHARM3R model give the camera height per folder (horizon fitted too) and per image (level
@@ -20,6 +21,9 @@ Lemma 2 (``off``): Car AP3D@0.5 and the MDE of the fused depth and of each branc
 
 ``gt-heights``: the estimator on the validation frames' ground truth, no model (what each
 reading gives with perfect detections). Writes ``gt_heights.csv`` and ``gt_heights.md``.
+
+``matched``: what limits the box reading, on the detections matched to GT: the predicted boxes
+and sizes swapped for the GT ones one at a time. Writes ``matched.csv`` and ``matched.md``.
 
 ``heights`` and ``pitch`` are resumable: each row is kept under ``--out/rows/KEY/`` (KEY: a hash of the checkpoints and
 settings) and reused.
@@ -160,9 +164,65 @@ def gt_heights(data: Path, heights) -> list[dict]:
     return rows
 
 
+MATCHED_COLUMNS = ("dh_inches", "height_m", "matched", "pred_box_pred_size_err_cm", "pred_box_gt_size_err_cm",
+                   "gt_box_pred_size_err_cm", "gt_box_gt_size_err_cm", "h3d_bias_m", "bottom_bias_px", "top_bias_px")
+
+
+def matched(model, cfg, data: Path, heights, min_score: float = 0.3) -> list[dict]:
+    """What limits the box reading: on the confident detections matched to a GT object of their
+    class (2D IoU >= 0.7, boxes clear of the border), the median of the per-object heights
+    (level horizon) with the predicted or the GT box and the predicted or the GT size and
+    heading; and the median biases of the predicted 3D height and box edges."""
+    from charm3r.engine import predict_samples
+    from charm3r.eval.iou import box2d_overlap
+    from charm3r.geometry import box_camera_heights
+
+    def half(dims, ry):
+        return dims[2] / 2 * abs(np.sin(ry)) + dims[1] / 2 * abs(np.cos(ry))
+
+    rows = []
+    for dh in heights:
+        samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))
+        H = samples[0].cam_height_m
+        reads = {k: [] for k in MATCHED_COLUMNS[3:7]}
+        bias = {"h3d_bias_m": [], "bottom_bias_px": [], "top_bias_px": []}
+        for s, objs, det in predict_samples(model, samples, input_wh=cfg.data.input_wh, topk=cfg.test.topk,
+                                            score_threshold=0.0, extras=True):
+            if not s.objects:
+                continue
+            W, Hh = s.image.shape[1], s.image.shape[0]
+            cy, fy = s.camera.K[1, 2], s.camera.K[1, 1]
+            gt = np.array([o.box2d for o in s.objects])
+            for i in np.where(det["score2d"].numpy() >= min_score)[0]:
+                o = objs[i]
+                b = np.asarray(o.box2d)
+                if not (b[0] > 2 and b[1] > 2 and b[2] < W - 3 and b[3] < Hh - 3):
+                    continue
+                ious = box2d_overlap(b[None], gt)[0]
+                j = int(np.argmax(ious))
+                g = s.objects[j]
+                if ious[j] < 0.7 or g.cls != o.cls:
+                    continue
+                pd = det["dims_hwl"][i].double().numpy()
+                for key, box, dims, ry in (("pred_box_pred_size_err_cm", b, pd, o.rotation_y),
+                                           ("pred_box_gt_size_err_cm", b, g.dims_hwl, g.rotation_y),
+                                           ("gt_box_pred_size_err_cm", g.box2d, pd, o.rotation_y),
+                                           ("gt_box_gt_size_err_cm", g.box2d, g.dims_hwl, g.rotation_y)):
+                    reads[key].append(float(box_camera_heights(box[3] - cy, box[1] - cy, dims[0], half(dims, ry), fy)[0]))
+                bias["h3d_bias_m"].append(pd[0] - g.dims_hwl[0])
+                bias["bottom_bias_px"].append(b[3] - g.box2d[3])
+                bias["top_bias_px"].append(b[1] - g.box2d[1])
+        row = {"dh_inches": dh, "height_m": round(H, 4), "matched": len(reads["gt_box_gt_size_err_cm"])}
+        row.update({k: round(100 * (float(np.median(v)) - H), 1) for k, v in reads.items()})
+        row.update({k: round(float(np.median(v)), 2) for k, v in bias.items()})
+        rows.append(row)
+        print(row, flush=True)
+    return rows
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("what", choices=("heights", "pitch", "gt-heights"))
+    p.add_argument("what", choices=("heights", "pitch", "gt-heights", "matched"))
     p.add_argument("--charm3r", default=None, help="the CHARM3R checkpoint (heights, pitch)")
     p.add_argument("--source", default=None, help="heights: Source's checkpoint, for its AP beside CHARM3R's")
     p.add_argument("--data", default=None, help="default data/recipe (heights) or data/pitch3 (pitch)")
@@ -197,6 +257,13 @@ def main() -> int:
             print(" | ".join(str(r[c]) for c in PITCH_COLUMNS), flush=True)
         _write_table(out, "pitch", PITCH_COLUMNS, rows, f"CHARM3R {args.charm3r} on {data} val (pitch jitter): "
                      "the ground branch with each camera's pitch against the level camera")
+        return 0
+    if args.what == "matched":
+        data = Path(args.data or "data/recipe")
+        rows = matched(model, cfg, data, [int(h) for h in (args.heights or "-27,0,30").split(",")])
+        _write_table(out, "matched", MATCHED_COLUMNS, rows, f"CHARM3R {args.charm3r} on {data} val: the box "
+                     "reading's per-object heights (median error, level horizon) on detections matched to GT, "
+                     "with predicted or GT boxes and sizes; median biases of the predicted 3D height and box edges")
         return 0
     source = model_from_checkpoint(args.source) if args.source else None
     data = Path(args.data or "data/recipe")
