@@ -125,7 +125,7 @@ def gt_heights(data: Path, heights) -> list[dict]:
     class mean heights, and the GT bottom centres with their vertical axes (the model's-geometry
     reading had the model been perfect); Car, Pedestrian, Cyclist of Moderate's size rules."""
     from charm3r.data.kitti import shift_objects
-    from charm3r.geometry import fit_box_camera_height, fit_camera_height, project_points
+    from charm3r.geometry import fit_box_camera_height, fit_camera_height, footprint_half_depth, project_points
     from charm3r.model.detector import MEAN_SIZES_HWL
     from charm3r.model import CLASS_NAMES
 
@@ -149,9 +149,8 @@ def gt_heights(data: Path, heights) -> list[dict]:
                         lst.append(v)
                 W, Hh = s.image.shape[1], s.image.shape[0]
                 if o.box2d[0] > 2 and o.box2d[1] > 2 and o.box2d[2] < W - 3 and o.box2d[3] < Hh - 3:
-                    h, w, l_ = o.dims_hwl
-                    half = l_ / 2 * abs(np.sin(o.rotation_y)) + w / 2 * abs(np.cos(o.rotation_y))
-                    for lst, v in zip(boxes, (o.box2d[3], o.box2d[1], h, half)):
+                    half = float(footprint_half_depth(o.dims_hwl, o.rotation_y)[0])
+                    for lst, v in zip(boxes, (o.box2d[3], o.box2d[1], o.dims_hwl[0], half)):
                         lst.append(v)
         H, cy = ds[0].cam_height_m, ds[0].camera.K[1, 2]
         row = {"dh_inches": dh, "height_m": round(H, 4), "objects": len(reads["box_gt_height"][0])}
@@ -175,10 +174,7 @@ def matched(model, cfg, data: Path, heights, min_score: float = 0.3) -> list[dic
     heading; and the median biases of the predicted 3D height and box edges."""
     from charm3r.engine import predict_samples
     from charm3r.eval.iou import box2d_overlap
-    from charm3r.geometry import box_camera_heights
-
-    def half(dims, ry):
-        return dims[2] / 2 * abs(np.sin(ry)) + dims[1] / 2 * abs(np.cos(ry))
+    from charm3r.geometry import box_camera_heights, footprint_half_depth
 
     rows = []
     for dh in heights:
@@ -208,7 +204,7 @@ def matched(model, cfg, data: Path, heights, min_score: float = 0.3) -> list[dic
                                            ("pred_box_gt_size_err_cm", b, g.dims_hwl, g.rotation_y),
                                            ("gt_box_pred_size_err_cm", g.box2d, pd, o.rotation_y),
                                            ("gt_box_gt_size_err_cm", g.box2d, g.dims_hwl, g.rotation_y)):
-                    reads[key].append(float(box_camera_heights(box[3] - cy, box[1] - cy, dims[0], half(dims, ry), fy)[0]))
+                    reads[key].append(float(box_camera_heights(box[3] - cy, box[1] - cy, dims[0], footprint_half_depth(dims, ry), fy)[0]))
                 bias["h3d_bias_m"].append(pd[0] - g.dims_hwl[0])
                 bias["bottom_bias_px"].append(b[3] - g.box2d[3])
                 bias["top_bias_px"].append(b[1] - g.box2d[1])

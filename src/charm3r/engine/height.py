@@ -31,7 +31,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from ..data import Sample
-from ..geometry import HeightEstimate, fit_box_camera_height, fit_camera_height
+from ..geometry import HeightEstimate, fit_box_camera_height, fit_camera_height, footprint_half_depth
 from ..model import CLASS_NAMES
 from .inference import predict_samples
 
@@ -48,7 +48,7 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw
       ``predicted`` takes the model's bottom centre ``v_b`` (its ground branch's pixel) and the image
       height of the object's vertical axis ``2 (v_b - v_c)`` (``v_c`` the projected 3D centre: the
       centre stands above the bottom centre at the same depth);
-    - ``box``: ``(v_bottom, v_top, h3d, half_depth_m, fy)`` of
+    - ``box``: ``(v_bottom, v_top, h3d, half_depth_m)`` of
       :func:`charm3r.geometry.fit_box_camera_height`.
 
     ``predict_kw`` goes to :func:`predict_samples`."""
@@ -65,24 +65,21 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw
         v_b = (det["v_b"].double().numpy()[keep] - A[1, 2]) / A[1, 1]
         v_c = (det["uv_c"][:, 1].double().numpy()[keep] - A[1, 2]) / A[1, 1]
         dims = det["dims_hwl"].double().numpy()[keep].reshape(-1, 3)
-        ry = np.array([o.rotation_y for o in objs])
-        half_depth = dims[:, 2] / 2 * np.abs(np.sin(ry)) + dims[:, 1] / 2 * np.abs(np.cos(ry))
+        half_depth = footprint_half_depth(dims, [o.rotation_y for o in objs])
         inside = ((box[:, 0] > BORDER_PX) & (box[:, 1] > BORDER_PX) & (box[:, 2] < w - 1 - BORDER_PX)
                   & (box[:, 3] < h - 1 - BORDER_PX))
-        cy, fy = s.camera.K[1, 2], s.camera.K[1, 1]
+        cy = s.camera.K[1, 2]
         out.append({"class": (box[:, 3] - cy, box[:, 3] - box[:, 1], np.array([class_h[o.cls] for o in objs])),
                     "predicted": (v_b - cy, 2 * (v_b - v_c), dims[:, 0]),
-                    "box": (box[inside, 3] - cy, box[inside, 1] - cy, dims[inside, 0], half_depth[inside],
-                            np.full(int(inside.sum()), fy))})
+                    "box": (box[inside, 3] - cy, box[inside, 1] - cy, dims[inside, 0], half_depth[inside])})
     return out
 
 
-def _fit(reading, fallback_m: float) -> HeightEstimate:
+def _fit(prior: str, reading, fy: float, fallback_m: float) -> HeightEstimate:
     """The horizon fit, else the level camera's, else the fallback (rows relative to ``cy``)."""
     def fit(horizon=None):
-        if len(reading) == 5:  # the box reading: one focal length per folder
-            v, top, h3d, half, fy = reading
-            return fit_box_camera_height(v, top, h3d, half, float(fy[0]) if len(fy) else 1.0, horizon=horizon)
+        if prior == "box":
+            return fit_box_camera_height(*reading, fy, horizon=horizon)
         return fit_camera_height(*reading, horizon=horizon)
 
     est = fit()
@@ -99,12 +96,11 @@ def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool 
     ``pooled``); ``horizon_v`` is in each sample's own image rows."""
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
-    if pooled:
-        n = len(objects[0][prior]) if objects else 3
-        cat = [np.concatenate([p[prior][k] for p in objects]) if objects else np.zeros(0) for k in range(n)]
-        ests = [_fit(cat, fallback_m)] * len(objects)
+    if pooled:  # one camera: the first frame's focal length is every frame's
+        cat = [np.concatenate(arrays) for arrays in zip(*(p[prior] for p in objects))]
+        ests = [_fit(prior, cat, float(samples[0].camera.K[1, 1]), fallback_m)] * len(objects) if objects else []
     else:
-        ests = [_fit(p[prior], fallback_m) for p in objects]
+        ests = [_fit(prior, p[prior], float(s.camera.K[1, 1]), fallback_m) for p, s in zip(objects, samples)]
     return [dataclasses.replace(e, horizon_v=e.horizon_v + float(s.camera.K[1, 2])) for e, s in zip(ests, samples)]
 
 

@@ -26,8 +26,9 @@ when it is below; eliminating ``z``::
     H = h3d b / (b - t)                           (camera below the top: the segment's formula)
     H = (2 e t + f h3d) b / (f (b - t))           (camera above it)
 
-:func:`fit_box_camera_height` fits the horizon by the line (the box tops and bottoms' common
-intercept) and then the height with this correction.
+:func:`fit_box_camera_height` places the horizon where the objects' corrected heights agree best
+(starting from the line's intercept, which the depth extent biases) and then fits the height with
+this correction.
 """
 
 from __future__ import annotations
@@ -81,6 +82,18 @@ def _robust_mean(values: np.ndarray) -> tuple[float, float, int]:
     return float(np.mean(values[inl])), se, int(inl.sum())
 
 
+def footprint_half_depth(dims_hwl, rotation_y) -> np.ndarray:
+    """``(N,)`` half the extent along the optical axis of boxes' footprints, ``l/2 |sin ry| +
+    w/2 |cos ry|`` (metres), from ``(N, 3)`` height, width, length and ``(N,)`` yaws.
+
+    >>> float(footprint_half_depth([[1.5, 1.8, 4.0]], [0.0])[0])  # heading along x: the width is seen
+    0.9
+    """
+    d = np.asarray(dims_hwl, dtype=np.float64).reshape(-1, 3)
+    ry = np.asarray(rotation_y, dtype=np.float64).reshape(-1)
+    return d[:, 2] / 2 * np.abs(np.sin(ry)) + d[:, 1] / 2 * np.abs(np.cos(ry))
+
+
 def box_camera_heights(b, t, h3d, half_depth_m, fy: float) -> np.ndarray:
     """Per object, the height of a level camera from its 2D box (module docstring).
 
@@ -109,7 +122,7 @@ def fit_box_camera_height(v_bottom, v_top, h3d, half_depth_m, fy: float, *, hori
                           min_objects: int | None = None, default_height_m: float | None = None,
                           default_horizon: float | None = None) -> HeightEstimate:
     """:func:`fit_camera_height` for 2D boxes of 3D boxes (:func:`box_camera_heights`): the horizon
-    from the line fit (unless given), then the robust mean of the objects' corrected heights.
+    where the objects' corrected heights agree best (unless given), then their robust mean.
     ``v_bottom``, ``v_top``: the boxes' bottom and top rows, pixels; the rest as
     :func:`box_camera_heights`; fallbacks as :func:`fit_camera_height`."""
     v, top, h3, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (v_bottom, v_top, h3d, half_depth_m))
@@ -132,8 +145,9 @@ def fit_box_camera_height(v_bottom, v_top, h3d, half_depth_m, fy: float, *, hori
 
 def _horizon_of_least_spread(v, top, h3d, e, fy: float, start: float, *, reach_px: float = 20.0) -> float:
     """The horizon row at which the objects' corrected heights agree best (least median absolute
-    deviation relative to their median: a horizon lower in the image shrinks every height), searched on ever finer grids around ``start`` (the line fit's horizon, which the
-    boxes' depth extent biases). At the true horizon of noise-free boxes every object gives the
+    deviation relative to their median: a horizon lower in the image shrinks every height),
+    searched on ever finer grids around ``start`` (the line fit's horizon, which the boxes' depth
+    extent biases). At the true horizon of noise-free boxes every object gives the
     same height."""
     def spread(v_h):
         ok = v > v_h + 1.0

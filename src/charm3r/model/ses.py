@@ -110,11 +110,11 @@ class SESConv2d(nn.Module):
             raise ValueError(f"batch {x.shape[0]} is not a multiple of the {S} scales")
         pad = self.dilation * (self.kernel_size - 1) // 2
         if self.same_pad:
-            from timm.layers import get_same_padding
+            from timm.layers import get_same_padding, to_2tuple
 
             margin = self.dilation * (self.kernel_size - self.effective_size) // 2
             ph, pw = (get_same_padding(n, self.effective_size, s, self.dilation)
-                      for n, s in zip(x.shape[-2:], _pair(self.stride)))
+                      for n, s in zip(x.shape[-2:], to_2tuple(self.stride)))
             x = F.pad(x, (pw // 2 + margin, pw - pw // 2 + margin, ph // 2 + margin, ph - ph // 2 + margin))
             pad = 0
         w = self.kernels()
@@ -127,10 +127,6 @@ class SESConv2d(nn.Module):
         return (f"{self.in_channels}, {self.out_channels}, scales={self.scales}, kernel_size={self.kernel_size}, "
                 f"stride={self.stride}, groups={self.groups}, bias={self.bias is not None}"
                 + (", same_pad=True" if self.same_pad else ""))
-
-
-def _pair(v) -> tuple:
-    return tuple(v) if isinstance(v, (tuple, list)) else (v, v)
 
 
 def ses_convert(module: nn.Module, *, scales=CARLA_SCALES) -> nn.Module:
