@@ -8,9 +8,9 @@
     .venv/bin/python scripts/deploy.py matched --charm3r RUN/model.pt [--data data/recipe] [--heights -27,0,30]
 
 ``heights``: for each height change of the dataset's validation split, the detections of the
-CHARM3R model give the camera height per folder (horizon fitted too) and per image (level
-horizon), with the class mean heights and with the model's own geometry
-(``charm3r.engine.height``); their errors against the calib's true height; then CHARM3R's Car
+CHARM3R model give the camera height per folder and per image (level horizon), in each reading
+of ``charm3r.engine.height`` (the class reading with the checkpoint's training-label sizes), and
+per folder with the horizon fitted too; their errors against the calib's true height; then CHARM3R's Car
 AP3D@0.5 (AP40 Moderate) with the true height and with the folder's estimate, beside Source's
 (which reads no height). Writes ``heights.csv`` and ``heights.md``.
 
@@ -43,16 +43,19 @@ import numpy as np
 
 from charm3r._io import atomic_write_json, atomic_write_text
 from charm3r.data import MultiHeightDataset
-from charm3r.engine import run_test
-from charm3r.engine.height import fit_heights, ground_objects, with_heights
+from charm3r.engine import run_test, training_label_sizes
+from charm3r.engine.height import PRIORS, fit_heights, ground_objects, with_heights
 from charm3r.geometry import BASE_HEIGHT_M, PAPER_DH_INCHES
-from charm3r.train import model_from_checkpoint
+from charm3r.train import load_checkpoint, model_from_checkpoint
 
-READINGS = ("class", "predicted", "box")  # charm3r.engine.height's ways to read an object
+READINGS = PRIORS  # charm3r.engine.height's ways to read an object
 COLUMNS = ("dh_inches", "height_m", "frames", *(f"folder_{r}_err_cm" for r in READINGS),
            *(f"image_{r}_median_abs_err_cm" for r in READINGS), "image_fallbacks",
-           "folder_pitch_deg", "source_ap3d_50", "charm3r_ap3d_50_known", "charm3r_ap3d_50_estimated")
-CACHE_VERSION = b"2"  # 2: AP3D@0.5 (version 1 read the strict preset's 0.7 column), the box reading, score2d
+           "folder_fit_horizon_err_cm", "folder_pitch_deg", "source_ap3d_50", "charm3r_ap3d_50_known",
+           "charm3r_ap3d_50_estimated")
+# 2: AP3D@0.5 (version 1 read the strict preset's 0.7 column), the box reading, score2d; 3: the class
+# reading with the training labels' sizes, the segment reading, a level horizon unless fitted
+CACHE_VERSION = b"3"
 
 
 def ap50(doc: dict) -> float:
@@ -60,11 +63,11 @@ def ap50(doc: dict) -> float:
     return float(doc["car_moderate"]["ap3d_50"])
 
 
-def one_height(dh: int, model, cfg, source, data: Path, best_prior: str, frames: int | None) -> dict:
+def one_height(dh: int, model, cfg, sizes, source, data: Path, best_prior: str, frames: int | None) -> dict:
     samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))[:frames]
     H = samples[0].cam_height_m
     kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=0.05)
-    objs = ground_objects(model, samples, **kw)
+    objs = ground_objects(model, samples, sizes_hwl=sizes, **kw)
     row = {"dh_inches": dh, "height_m": round(H, 4), "frames": len(samples)}
     est = {}
     for prior in READINGS:
@@ -76,8 +79,10 @@ def one_height(dh: int, model, cfg, source, data: Path, best_prior: str, frames:
             [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2)
         if prior == best_prior:
             row["image_fallbacks"] = sum(e.fallback for e in image)
-    row["folder_pitch_deg"] = round(float(np.degrees(est[best_prior][0].pitch_rad(samples[0].camera.K[1, 1],
-                                                                                  samples[0].camera.K[1, 2]))), 3)
+    fitted = fit_heights(objs, samples, pooled=True, prior=best_prior, fallback_m=BASE_HEIGHT_M, fit_horizon=True)
+    row["folder_fit_horizon_err_cm"] = round(100 * (fitted[0].height_m - H), 2)
+    row["folder_pitch_deg"] = round(float(np.degrees(fitted[0].pitch_rad(samples[0].camera.K[1, 1],
+                                                                         samples[0].camera.K[1, 2]))), 3)
     test = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
                 progress=False)
     row["charm3r_ap3d_50_known"] = round(ap50(run_test(model, samples, **test)), 2)
@@ -123,17 +128,21 @@ def _cached(path: Path, make) -> dict:
 def gt_heights(data: Path, heights) -> list[dict]:
     """The estimator on the GT of the validation frames (no model): box bottoms with GT and with
     class mean heights, and the GT bottom centres with their vertical axes (the model's-geometry
-    reading had the model been perfect); Car, Pedestrian, Cyclist of Moderate's size rules."""
+    reading had the model been perfect); the box reading with the GT sizes and with the training
+    labels' class means (the class reading); Car, Pedestrian, Cyclist of Moderate's size rules."""
     from charm3r.data.kitti import shift_objects
     from charm3r.geometry import fit_box_camera_height, fit_camera_height, footprint_half_depth, project_points
     from charm3r.model.detector import MEAN_SIZES_HWL
     from charm3r.model import CLASS_NAMES
+    from charm3r.data.targets import TargetConfig
+    from charm3r.train.data import label_sizes_from_labels, training_frames
 
+    sizes = label_sizes_from_labels(training_frames(data, [0]), targets=TargetConfig())  # the class reading's
     rows = []
     for dh in heights:
         ds = MultiHeightDataset(data, split="val", dh_inches=dh)
         reads = {"box_gt_height": ([], [], []), "box_class_height": ([], [], []), "bottom_centre_axis": ([], [], [])}
-        boxes = ([], [], [], [])  # the box reading with the GT size and heading: bottom, top, h3d, half depth
+        boxes = ([], [], [], [], [], [])  # bottom, top; h3d, half depth of the GT size; the same of the class size
         for s in ds:
             K = s.camera.K
             for o in shift_objects(s.objects, s.calib.offset_m):
@@ -150,15 +159,21 @@ def gt_heights(data: Path, heights) -> list[dict]:
                 W, Hh = s.image.shape[1], s.image.shape[0]
                 if o.box2d[0] > 2 and o.box2d[1] > 2 and o.box2d[2] < W - 3 and o.box2d[3] < Hh - 3:
                     half = float(footprint_half_depth(o.dims_hwl, o.rotation_y)[0])
-                    for lst, v in zip(boxes, (o.box2d[3], o.box2d[1], o.dims_hwl[0], half)):
+                    cls_half = float(footprint_half_depth(sizes[o.cls], o.rotation_y)[0])
+                    for lst, v in zip(boxes, (o.box2d[3], o.box2d[1], o.dims_hwl[0], half, sizes[o.cls][0], cls_half)):
                         lst.append(v)
         H, cy = ds[0].cam_height_m, ds[0].camera.K[1, 2]
         row = {"dh_inches": dh, "height_m": round(H, 4), "objects": len(reads["box_gt_height"][0])}
         for name, (v, h2d, h3d) in reads.items():
             row[f"{name}_err_cm"] = round(100 * (fit_camera_height(np.array(v) - cy, h2d, h3d).height_m - H), 2)
-        v, top, h3d, half = (np.array(a) for a in boxes)
-        box = fit_box_camera_height(v - cy, top - cy, h3d, half, ds[0].camera.K[1, 1])
-        row["box_3d_gt_size_err_cm"] = round(100 * (box.height_m - H), 2)
+        v, top, h3d, half, cls_h3d, cls_half = (np.array(a) for a in boxes)
+        fy = ds[0].camera.K[1, 1]
+        row["box_3d_gt_size_err_cm"] = round(100 * (fit_box_camera_height(v - cy, top - cy, h3d, half, fy).height_m
+                                                    - H), 2)
+        # the class reading: the training labels' mean size per class, the GT heading
+        for name, horizon in (("level", 0.0), ("fit", None)):
+            est = fit_box_camera_height(v - cy, top - cy, cls_h3d, cls_half, fy, horizon=horizon)
+            row[f"box_3d_class_size_{name}_err_cm"] = round(100 * (est.height_m - H), 2)
         rows.append(row)
     return rows
 
@@ -234,11 +249,12 @@ def main() -> int:
         for r in rows:
             print(r, flush=True)
         _write_table(out, "gt_heights", list(rows[0]), rows, f"The height estimator on the GT of {args.data or 'data/recipe'} "
-                     "val (folder fits, horizon fitted)")
+                     "val (folder fits, horizon fitted unless the column says level)")
         return 0
     if not args.charm3r:
         p.error("--charm3r is required for heights and pitch")
     model, cfg = model_from_checkpoint(args.charm3r)
+    sizes = training_label_sizes(load_checkpoint(args.charm3r), cfg)
     # the rows kept for resuming belong to this checkpoint (and Source's) and these data
     key = hashlib.sha256(Path(args.charm3r).read_bytes() + (Path(args.source).read_bytes() if args.source else b"")
                          + str(args.data).encode() + str(args.frames).encode() + args.prior.encode()
@@ -266,11 +282,12 @@ def main() -> int:
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
         row = _cached(rows_dir / f"dh{dh:+d}.json",
-                      lambda: one_height(dh, model, cfg, source, data, args.prior, args.frames))
+                      lambda: one_height(dh, model, cfg, sizes, source, data, args.prior, args.frames))
         rows.append(row)
         print(" | ".join(str(row[c]) for c in COLUMNS), flush=True)
     _write_table(out, "heights", COLUMNS, rows, f"CHARM3R {args.charm3r}, Source {args.source}, data {data} val; "
-                 f"AP with the folder estimate of the {args.prior} prior")
+                 f"AP with the folder estimate of the {args.prior} reading; heights with the level camera's horizon "
+                 f"except folder_fit_horizon_err_cm and folder_pitch_deg (the {args.prior} reading, horizon fitted)")
     return 0
 
 

@@ -107,12 +107,16 @@ def test_box_reading_on_noisy_boxes():
     assert abs(est.height_m - H) < 0.03 and abs(est.horizon_v - 80.0) < 0.5
     level = fit_box_camera_height(v, top, h3d, half, K[1, 1], horizon=80.0)
     assert abs(level.height_m - H) < 0.01 and abs(level.height_m - H) < 4 * level.height_se_m
-    # one prior for heights that scatter +-25%: with the horizon known the scatter averages out; fitting
-    # the horizon too it does not (errors in the regressor bias both fits), so a folder fit wants
-    # the objects' own heights
-    prior = np.full(400, 1.75)
+    # one prior for heights that scatter +-25% (the objects' mean height): with the horizon known the
+    # scatter averages out, exactly on clean boxes (the implied heights' mean is the true one) and
+    # within a centimetre with the box noise; the segment's line does not. Fitting the horizon too,
+    # the scatter hides the trend with distance that places it, and a folder fit is off by several cm
+    clean_v, clean_top, _, _ = boxes_on_the_ground(np.random.default_rng(4), 400, H, K)
+    prior = np.full(400, h3d.mean())
+    assert fit_box_camera_height(clean_v, clean_top, prior, half, K[1, 1], horizon=80.0).height_m == pytest.approx(H, abs=1e-9)
     assert abs(fit_box_camera_height(v, top, prior, half, K[1, 1], horizon=80.0).height_m - H) < 0.01
     assert abs(fit_camera_height(v, v - top, prior).height_m - H) > 0.2
+    assert abs(fit_box_camera_height(v, top, prior, half, K[1, 1]).height_m - H) > 0.03
 
 
 def test_too_few_objects_fall_back_to_the_default():

@@ -210,13 +210,14 @@ def test_height_estimate_falls_back_from_the_horizon_fit_to_the_level_camera_to_
     z, h3d = rng.uniform(8, 40, 12), np.full(12, 1.5)
     y, h2d = 350.0 * 1.6 / z, 350.0 * h3d / z  # rows below the principal point of a level camera at 1.6 m
     # the line's reading (v_bottom, h2d, h3d) and the box reading (bottom, top, h3d, half depth)
-    for prior, reading in (("class", (y, h2d, h3d)), ("box", (y, y - h2d, h3d, np.zeros(12)))):
-        full = _fit(prior, reading, 350.0, 9.9)
+    for prior, reading in (("segment", (y, h2d, h3d)), ("class", (y, y - h2d, h3d, np.zeros(12)))):
+        full = _fit(prior, reading, 350.0, 9.9, fit_horizon=True)
         assert full.height_m == pytest.approx(1.6) and full.horizon_v == pytest.approx(0.0, abs=1e-3)
         assert full.n_used == 12
-        level = _fit(prior, tuple(a[:4] for a in reading), 350.0, 9.9)  # too few to fit a horizon: the level camera's
+        # too few to fit a horizon: the level camera's
+        level = _fit(prior, tuple(a[:4] for a in reading), 350.0, 9.9, fit_horizon=True)
         assert level.height_m == pytest.approx(1.6) and level.horizon_v == 0.0 and not level.fallback
-        none = _fit(prior, tuple(a[:1] for a in reading), 350.0, 9.9)
+        none = _fit(prior, tuple(a[:1] for a in reading), 350.0, 9.9, fit_horizon=False)
         assert none.fallback and none.height_m == 9.9 and "1 usable objects" in none.reason
 
 

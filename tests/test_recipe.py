@@ -1,5 +1,7 @@
 """GUP's training ROIs and CHARM3R's alpha started from the training labels."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -9,7 +11,7 @@ from charm3r.data.targets import TargetConfig, build_targets
 from charm3r.geometry import Camera, box3d_center, project_points
 from charm3r.model import Detector, DetectorConfig
 from charm3r.model.ground import bottom_centre_v
-from charm3r.train.data import alpha_prior_from_labels
+from charm3r.train.data import alpha_prior_from_labels, label_sizes_from_labels
 from charm3r.train.objective import gather_rois, loss_terms
 
 K = np.array([[353.9, 0, 224], [0, 353.9, 80], [0, 0, 1.0]])
@@ -97,6 +99,19 @@ def test_alpha_prior_is_the_labels_median():
     v_b = bottom_centre_v(torch.tensor(v_c), torch.tensor((o.box2d[1] + o.box2d[3]) / 2), torch.tensor(40.0),
                           m.alpha_prior[0].double())
     assert float(v_b) == pytest.approx(project_points(o.location, K)[1], abs=1e-3)
+
+
+def test_label_sizes_are_the_kept_labels_means():
+    # the camera-height estimator's class sizes: the mean size of the training targets, per class
+    cars = [_car_with_alpha(1.0, x, z) for x, z in ((-2, 10), (3, 15))]
+    cars[1] = dataclasses.replace(cars[1], dims_hwl=np.array([1.7, 2.0, 4.6]))
+    small = dataclasses.replace(_car_with_alpha(1.0, 0, 30, h2d=20.0), dims_hwl=np.array([9.0, 9.0, 9.0]))
+    ped = dataclasses.replace(_car_with_alpha(0.7, 2, 8, cls="Pedestrian"), dims_hwl=np.array([1.8, 0.5, 0.4]))
+    frames = [Sample(f"{i:06d}", None, Calibration(P2=np.c_[K, np.zeros(3)]), Camera.level(K, 1.511), objs)
+              for i, objs in enumerate([cars[:1], [cars[1], small, ped]])]
+    sizes = label_sizes_from_labels([_Frames(frames)], targets=TargetConfig())
+    assert set(sizes) == {"Car", "Pedestrian"}  # no cyclist labelled: none given
+    assert sizes["Car"] == pytest.approx([1.6, 1.9, 4.4]) and sizes["Pedestrian"] == pytest.approx([1.8, 0.5, 0.4])
 
 
 def test_old_checkpoints_without_alpha_prior_load_with_zero():

@@ -215,6 +215,13 @@ def test_train_command(small_dataset, tmp_path, capsys):
     assert "stopped (resumable)" in capsys.readouterr().err and not (out / "model.pt").exists()
     assert main(["train", cfg, *sets, "--out", str(out), "--resume", "--quiet"]) == 0
     assert (out / "model.pt").is_file() and load_config(out / "config.yaml") == load_config(cfg, tiny_overrides(root))
+    # the training labels' mean sizes travel with the model (the camera-height estimator's priors)
+    from charm3r.train import load_checkpoint
+    from charm3r.train.data import label_sizes_from_labels, run_frames
+
+    run_cfg = load_config(out / "config.yaml")
+    saved = load_checkpoint(out / "model.pt")["label_sizes_hwl"]
+    assert saved == label_sizes_from_labels(run_frames(run_cfg), targets=run_cfg.targets) and "Car" in saved
     capsys.readouterr()
     assert main(["train", cfg, "--set", "model.depth_mod=regress", "--out", str(tmp_path / "x")]) == 2
     assert "did you mean 'depth_mode'" in capsys.readouterr().err

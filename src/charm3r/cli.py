@@ -101,7 +101,7 @@ def _cmd_predict(args) -> int:
     from tqdm import tqdm
 
     from .data import ImageFolder, write_label_folder
-    from .engine import focal_warnings, predict_samples, training_focal_px
+    from .engine import focal_warnings, predict_samples, training_focal_px, training_label_sizes
     from .train import load_checkpoint, model_from_checkpoint, resolve_device
 
     auto = args.camera_height == "auto"
@@ -114,16 +114,18 @@ def _cmd_predict(args) -> int:
         dev = "cpu"
         model = OnnxDetector(args.checkpoint)
         input_wh, topk, focal = model.input_wh, model.topk, model.meta.get("input_focal_px")
+        sizes = model.meta.get("label_sizes_hwl")
     else:
         dev = resolve_device(args.device)
         ckpt = load_checkpoint(args.checkpoint)
         model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
         input_wh, topk, focal = cfg.data.input_wh, cfg.test.topk, training_focal_px(ckpt, cfg)
+        sizes = training_label_sizes(ckpt, cfg) if auto and args.height_prior in ("class", "segment") else None
     for line in focal_warnings(samples, input_wh, focal):
         print(line, file=sys.stderr)
     out = Path(args.out)
     if auto:
-        samples = _estimated_heights(args, model, samples, input_wh, topk, dev, out)
+        samples = _estimated_heights(args, model, samples, input_wh, topk, dev, out, sizes)
     n_obj = 0
     it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=input_wh,
                          device=dev, topk=topk, score_threshold=args.score_threshold)
@@ -161,7 +163,7 @@ def _int_list(text: str, flag: str) -> list[int]:
         raise Charm3rError(f"{flag} must be comma-separated integers, got {text!r}") from None
 
 
-def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path):
+def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path, sizes_hwl: dict | None):
     """``predict --camera-height auto``: the heights from a first pass, reported and saved as
     ``OUT/camera_height.json``; the samples with them."""
     import dataclasses
@@ -171,12 +173,18 @@ def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path
     from .engine.height import estimate_camera_heights, with_heights
 
     fallback = samples[0].cam_height_m if len(samples) else 0.0  # the given fallback, else the calib's
+    if sizes_hwl is None and args.height_prior in ("class", "segment"):
+        print(f"warning: {args.checkpoint} carries no mean sizes of its training labels and its training data is "
+              "not here; the class sizes are the detector's anchor sizes, which may not be the data's",
+              file=sys.stderr)
     ests = estimate_camera_heights(model, samples, pooled=args.height_from == "folder", prior=args.height_prior,
-                                   min_score=args.height_min_score, fallback_m=fallback, input_wh=input_wh,
-                                   device=dev, topk=topk, score_threshold=min(args.height_min_score, 0.05))
+                                   min_score=args.height_min_score, fallback_m=fallback, fit_horizon=args.fit_horizon,
+                                   sizes_hwl=sizes_hwl, input_wh=input_wh, device=dev, topk=topk,
+                                   score_threshold=min(args.height_min_score, 0.05))
     rows = [{"frame": s.frame_id, **dataclasses.asdict(e),
              "pitch_deg": math.degrees(e.pitch_rad(s.camera.K[1, 1], s.camera.K[1, 2]))} for s, e in zip(samples, ests)]
     atomic_write_json(out / "camera_height.json", {"from": args.height_from, "prior": args.height_prior,
+                                                     "fit_horizon": args.fit_horizon, "sizes_hwl": sizes_hwl,
                                                      "frames": rows})
     for row in rows[:1] if args.height_from == "folder" else rows:
         where = f"{len(rows)} images" if args.height_from == "folder" else row["frame"]
@@ -184,8 +192,9 @@ def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path
             print(f"camera height of {where}: {row['reason']}; using {row['height_m']:.3f} m", file=sys.stderr)
         else:
             print(f"camera height of {where}: {row['height_m']:.3f} +- {row['height_se_m']:.3f} m from "
-                  f"{row['n_used']} of {row['n_objects']} detections (horizon row {row['horizon_v']:.1f}, "
-                  f"pitch {row['pitch_deg']:+.2f} deg)", file=sys.stderr)
+                  f"{row['n_used']} of {row['n_objects']} detections" + (
+                      f" (horizon row {row['horizon_v']:.1f}, pitch {row['pitch_deg']:+.2f} deg)" if args.fit_horizon
+                      else " (level camera)"), file=sys.stderr)
     return with_heights(samples, [e.height_m for e in ests])
 
 
@@ -349,12 +358,16 @@ def _add_predict(sub) -> None:
                     help="camera height above the ground in metres (default: from the calib's gd_to_cam), or "
                          "'auto': estimated from the detections' 2D boxes (see --height-from)")
     pr.add_argument("--height-from", choices=("folder", "image"), default="folder",
-                    help="with --camera-height auto: one height for the whole folder (one camera; fits the "
-                         "horizon and pitch too) or one per image (default folder)")
-    pr.add_argument("--height-prior", choices=("class", "predicted", "box"), default="class",
-                    help="with --camera-height auto: how an object is read: its 2D box with the class's mean "
-                         "height (class), the model's bottom centre and 3D height (predicted), or its 2D box "
-                         "with the predicted size and heading, corrected for the box's depth (box); default class")
+                    help="with --camera-height auto: one height for the whole folder (one camera) or one per "
+                         "image (default folder)")
+    pr.add_argument("--fit-horizon", action="store_true",
+                    help="with --camera-height auto: fit the horizon row (hence the pitch) too, rather than take "
+                         "the level camera's; far less sure than the height with few objects")
+    pr.add_argument("--height-prior", choices=("class", "segment", "predicted", "box"), default="class",
+                    help="with --camera-height auto: how an object is read: its 2D box with the class's mean size "
+                         "in the training labels and the predicted heading, corrected for the box's depth (class), "
+                         "the box as a vertical segment of the class's mean height (segment), the model's bottom "
+                         "centre and 3D height (predicted), or the box with the predicted size (box); default class")
     pr.add_argument("--height-min-score", type=float, default=0.3,
                     help="with --camera-height auto: the detections behind the estimate (default 0.3)")
     pr.add_argument("--fallback-height", default=None, metavar="H",

@@ -1,26 +1,32 @@
 """The camera height of a new platform, estimated from the detector's own 2D boxes (issue 16).
 
 CHARM3R's ground branch needs the camera height; a robot whose mount is not yet calibrated does not
-know it. The 2D boxes, the classes and the 3D heights of the detections do not depend on the height
-the model is given (only the ground branch and the fused depth do), so one pass with any provisional
-height gives them, :func:`charm3r.geometry.fit_camera_height` turns them into a height (and horizon),
-and a second pass detects with it (:func:`predict_with_estimated_height`).
+know it. The 2D boxes, the classes, headings and 3D sizes of the detections do not depend on the
+height the model is given (only the ground branch and the fused depth do), so one pass with any
+provisional height gives them, :mod:`charm3r.geometry.height` turns them into a height (and
+horizon), and a second pass detects with it.
 
-Per detection (:func:`ground_objects`) one of three readings:
+Per detection (:func:`ground_objects`) one of four readings:
 
-- ``class``: the 2D box's bottom edge and height with the class's mean 3D height (single-view
-  metrology as Hoiem et al. wrote it);
+- ``class`` (the default): the 2D box's bottom and top edges with the class's mean size (that of the
+  model's training labels, :func:`charm3r.engine.training_label_sizes`) and the predicted heading,
+  corrected for the 3D box's depth extent (:func:`charm3r.geometry.box_camera_heights`); the fit
+  averages the heights the boxes imply to the class means, so the objects' scatter about them
+  cancels (:func:`charm3r.geometry.fit_box_camera_height`);
+- ``segment``: the 2D box's bottom edge and height with the class's mean 3D height, as a vertical
+  segment (single-view metrology as Hoiem et al. wrote it: biased where the camera sees the roofs);
 - ``predicted``: the model's own bottom centre, vertical axis and 3D height;
-- ``box``: the 2D box's bottom and top edges with the model's predicted dimensions and heading,
-  corrected for the 3D box's depth extent (:func:`charm3r.geometry.box_camera_heights`, exact for
-  true boxes); boxes cut by the image border are left out.
+- ``box``: as ``class`` with the model's predicted size instead of the class mean (its predicted 3D
+  heights drift with the camera height, so this reading does too).
+
+The box readings leave out boxes cut by the image border.
 
 Detections count when their 2D confidence (``score2d``, the heatmap score) reaches ``min_score``:
-the 3D score also holds the depth's uncertainty, which says nothing of the box. A fit over a
-whole folder (``pooled``: one camera, one mount) fits the horizon too, hence the pitch; one
-image's few objects fit the height with the level camera's horizon (the principal point's row).
-Where too few objects are found the fit falls back: from the horizon fit to the level one, then to
-``fallback_m``, and says so.
+the 3D score also holds the depth's uncertainty, which says nothing of the box. The horizon is the
+level camera's (the principal point's row) unless ``fit_horizon``: then a fit over a whole folder
+(``pooled``: one camera, one mount) places it too, hence the pitch, but with class sizes far less
+surely than the height (:mod:`charm3r.geometry.height`). Where too few objects are found the fit
+falls back: from the horizon fit to the level one, then to ``fallback_m``, and says so.
 """
 
 from __future__ import annotations
@@ -35,26 +41,31 @@ from ..geometry import HeightEstimate, fit_box_camera_height, fit_camera_height,
 from ..model import CLASS_NAMES
 from .inference import predict_samples
 
-PRIORS = ("class", "predicted", "box")
+PRIORS = ("class", "segment", "predicted", "box")
 MIN_SCORE = 0.3  # the 2D confidence of the detections behind a height estimate
 BORDER_PX = 2.0  # a box this close to the image's edge may be cut by it
 
 
-def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw) -> list[dict]:
+def ground_objects(model, samples, *, min_score: float = MIN_SCORE, sizes_hwl: dict | None = None,
+                   **predict_kw) -> list[dict]:
     """Per sample, the arrays of each reading (module docstring) of its detections whose ``score2d``
     is at least ``min_score``, rows relative to the principal point in original pixels:
 
-    - ``class``, ``predicted``: ``(v_bottom, h2d, h3d)`` of the line ``v_bottom = v_h + H h2d / h3d``;
-      ``predicted`` takes the model's bottom centre ``v_b`` (its ground branch's pixel) and the image
-      height of the object's vertical axis ``2 (v_b - v_c)`` (``v_c`` the projected 3D centre: the
-      centre stands above the bottom centre at the same depth);
-    - ``box``: ``(v_bottom, v_top, h3d, half_depth_m)`` of
+    - ``segment``, ``predicted``: ``(v_bottom, h2d, h3d)`` of the line ``v_bottom = v_h + H h2d /
+      h3d``; ``predicted`` takes the model's bottom centre ``v_b`` (its ground branch's pixel) and the
+      image height of the object's vertical axis ``2 (v_b - v_c)`` (``v_c`` the projected 3D centre:
+      the centre stands above the bottom centre at the same depth);
+    - ``class``, ``box``: ``(v_bottom, v_top, h3d, half_depth_m)`` of
       :func:`charm3r.geometry.fit_box_camera_height`.
 
-    ``predict_kw`` goes to :func:`predict_samples`."""
+    ``sizes_hwl``: per class name the mean ``[h, w, l]`` of the training labels
+    (:func:`charm3r.engine.training_label_sizes`); default the detector's anchor sizes
+    (``model.mean_sizes``), which need not be the data's. ``predict_kw`` goes to
+    :func:`predict_samples`."""
     from ..data.augment import scale_shift_affine
 
-    class_h = {name: float(model.mean_sizes[i, 0]) for i, name in enumerate(CLASS_NAMES)}
+    sizes = {name: np.asarray(model.mean_sizes[i].tolist(), np.float64) for i, name in enumerate(CLASS_NAMES)}
+    sizes.update({name: np.asarray(v, np.float64) for name, v in (sizes_hwl or {}).items()})
     out = []
     for s, objects, det in predict_samples(model, samples, extras=True, **predict_kw):
         h, w = s.image.shape[:2]
@@ -62,28 +73,33 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, **predict_kw
         keep = (det["score2d"] >= min_score).numpy()
         objs = [o for o, k in zip(objects, keep) if k]
         box = np.array([o.box2d for o in objs]).reshape(-1, 4)
+        ry = [o.rotation_y for o in objs]
         v_b = (det["v_b"].double().numpy()[keep] - A[1, 2]) / A[1, 1]
         v_c = (det["uv_c"][:, 1].double().numpy()[keep] - A[1, 2]) / A[1, 1]
         dims = det["dims_hwl"].double().numpy()[keep].reshape(-1, 3)
-        half_depth = footprint_half_depth(dims, [o.rotation_y for o in objs])
+        prior = np.array([sizes[o.cls] for o in objs]).reshape(-1, 3)
         inside = ((box[:, 0] > BORDER_PX) & (box[:, 1] > BORDER_PX) & (box[:, 2] < w - 1 - BORDER_PX)
                   & (box[:, 3] < h - 1 - BORDER_PX))
-        cy = s.camera.K[1, 2]
-        out.append({"class": (box[:, 3] - cy, box[:, 3] - box[:, 1], np.array([class_h[o.cls] for o in objs])),
-                    "predicted": (v_b - cy, 2 * (v_b - v_c), dims[:, 0]),
-                    "box": (box[inside, 3] - cy, box[inside, 1] - cy, dims[inside, 0], half_depth[inside])})
+        bottom, top = box[:, 3] - s.camera.K[1, 2], box[:, 1] - s.camera.K[1, 2]
+
+        def boxes(d):
+            return bottom[inside], top[inside], d[inside, 0], footprint_half_depth(d, ry)[inside]
+
+        out.append({"class": boxes(prior), "segment": (bottom, bottom - top, prior[:, 0]),
+                    "predicted": (v_b - s.camera.K[1, 2], 2 * (v_b - v_c), dims[:, 0]), "box": boxes(dims)})
     return out
 
 
-def _fit(prior: str, reading, fy: float, fallback_m: float) -> HeightEstimate:
-    """The horizon fit, else the level camera's, else the fallback (rows relative to ``cy``)."""
+def _fit(prior: str, reading, fy: float, fallback_m: float, fit_horizon: bool) -> HeightEstimate:
+    """The horizon fit (with ``fit_horizon``), else the level camera's, else the fallback (rows
+    relative to ``cy``)."""
     def fit(horizon=None):
-        if prior == "box":
+        if prior in ("class", "box"):
             return fit_box_camera_height(*reading, fy, horizon=horizon)
         return fit_camera_height(*reading, horizon=horizon)
 
-    est = fit()
-    if est.fallback:
+    est = fit() if fit_horizon else fit(horizon=0.0)
+    if est.fallback and fit_horizon:
         est = fit(horizon=0.0)
     if est.fallback:
         est = dataclasses.replace(est, height_m=fallback_m, horizon_v=0.0)
@@ -91,27 +107,31 @@ def _fit(prior: str, reading, fy: float, fallback_m: float) -> HeightEstimate:
 
 
 def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool = True, prior: str = "class",
-                fallback_m: float) -> list[HeightEstimate]:
+                fallback_m: float, fit_horizon: bool = False) -> list[HeightEstimate]:
     """One height estimate per sample from :func:`ground_objects`' arrays (the same one for all when
-    ``pooled``); ``horizon_v`` is in each sample's own image rows."""
+    ``pooled``); ``horizon_v`` is in each sample's own image rows. ``fit_horizon``: fit the horizon
+    (hence the pitch) too, else take the level camera's."""
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     if pooled:  # one camera: the first frame's focal length is every frame's
         cat = [np.concatenate(arrays) for arrays in zip(*(p[prior] for p in objects))]
-        ests = [_fit(prior, cat, float(samples[0].camera.K[1, 1]), fallback_m)] * len(objects) if objects else []
+        ests = [_fit(prior, cat, float(samples[0].camera.K[1, 1]), fallback_m, fit_horizon)] * len(objects) \
+            if objects else []
     else:
-        ests = [_fit(prior, p[prior], float(s.camera.K[1, 1]), fallback_m) for p, s in zip(objects, samples)]
+        ests = [_fit(prior, p[prior], float(s.camera.K[1, 1]), fallback_m, fit_horizon)
+                for p, s in zip(objects, samples)]
     return [dataclasses.replace(e, horizon_v=e.horizon_v + float(s.camera.K[1, 2])) for e, s in zip(ests, samples)]
 
 
 def estimate_camera_heights(model, samples: Sequence[Sample], *, pooled: bool = True, prior: str = "class",
-                            min_score: float = MIN_SCORE, fallback_m: float, **predict_kw) -> list[HeightEstimate]:
+                            min_score: float = MIN_SCORE, fallback_m: float, fit_horizon: bool = False,
+                            sizes_hwl: dict | None = None, **predict_kw) -> list[HeightEstimate]:
     """:func:`ground_objects` then :func:`fit_heights`: one height estimate per sample."""
     if prior not in PRIORS:
         raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
     samples = list(samples)
-    return fit_heights(ground_objects(model, samples, min_score=min_score, **predict_kw), samples, pooled=pooled,
-                       prior=prior, fallback_m=fallback_m)
+    return fit_heights(ground_objects(model, samples, min_score=min_score, sizes_hwl=sizes_hwl, **predict_kw),
+                       samples, pooled=pooled, prior=prior, fallback_m=fallback_m, fit_horizon=fit_horizon)
 
 
 def with_heights(samples: Sequence[Sample], heights_m) -> list[Sample]:

@@ -112,6 +112,21 @@ def training_focal_px(ckpt: dict, cfg) -> float | None:
         return None
 
 
+def training_label_sizes(ckpt: dict, cfg) -> dict[str, list[float]] | None:
+    """Per class, the mean ``[h, w, l]`` of a checkpoint's training labels (the camera-height
+    estimator's size priors): saved with it since the field existed; for older checkpoints computed
+    from its config's training data when that is here; else None."""
+    if "label_sizes_hwl" in ckpt:
+        return {c: list(map(float, v)) for c, v in ckpt["label_sizes_hwl"].items()}
+    from ..errors import Charm3rError
+    from ..train.data import label_sizes_from_labels, run_frames
+
+    try:
+        return label_sizes_from_labels(run_frames(cfg), targets=cfg.targets) or None
+    except (Charm3rError, OSError):
+        return None
+
+
 def focal_warnings(samples, input_wh, train_focal_px: float | None, *, tolerance: float = FOCAL_TOLERANCE) -> list[str]:
     """One line per focal length (after the resize to ``input_wh``) that differs from the training
     one by more than ``tolerance``: the network reads depth from apparent size, so its depths are

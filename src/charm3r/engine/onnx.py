@@ -51,13 +51,14 @@ def export_onnx(checkpoint, out, *, topk: int | None = None, opset: int = 18) ->
 
     ``topk``: peaks per image (default: the checkpoint's ``test.topk``). The batch size is free."""
     from ..train import load_checkpoint, model_from_checkpoint
-    from .inference import training_focal_px
+    from .inference import training_focal_px, training_label_sizes
 
     ckpt = load_checkpoint(checkpoint)
     model, cfg = model_from_checkpoint(checkpoint, loaded=ckpt)
     return write_onnx(model, out, input_wh=cfg.data.input_wh, topk=cfg.test.topk if topk is None else topk,
                       opset=opset, meta={"score_threshold": cfg.test.score_threshold,
                                          "input_focal_px": training_focal_px(ckpt, cfg),
+                                         "label_sizes_hwl": training_label_sizes(ckpt, cfg),
                                          "depth_mode": cfg.model.depth_mode, "checkpoint": Path(checkpoint).name,
                                          "config": cfg.to_yaml()})
 

@@ -33,7 +33,8 @@ from .ground import (
     pixel_shift_for_height_change,
     unidrive_source_row,
 )
-from .height import HeightEstimate, box_camera_heights, fit_box_camera_height, fit_camera_height, footprint_half_depth
+from .height import (HeightEstimate, box_camera_heights, fit_box_camera_height, fit_camera_height, footprint_half_depth,
+                     implied_object_heights)
 from ._backend import wrap_angle
 
 INCH_M = 0.0254

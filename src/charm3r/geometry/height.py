@@ -26,9 +26,14 @@ when it is below; eliminating ``z``::
     H = h3d b / (b - t)                           (camera below the top: the segment's formula)
     H = (2 e t + f h3d) b / (f (b - t))           (camera above it)
 
-:func:`fit_box_camera_height` places the horizon where the objects' corrected heights agree best
-(starting from the line's intercept, which the depth extent biases) and then fits the height with
-this correction.
+Inverted, a box and a camera height give the object's 3D height (:func:`implied_object_heights`,
+affine in ``H``). :func:`fit_box_camera_height` takes the ``H`` at which these implied heights
+average to the priors ``h3d`` (in relative terms): their mean is the true heights' mean, so the
+scatter of the true heights about a class prior averages out. The horizon, unless given, is where
+the implied heights differ least from the priors; the segment line's intercept, which the depth
+extent and the priors' scatter bias, starts the search. With class priors that search is weak:
+the horizon shows only in how the differences trend with distance, which the priors' scatter
+hides, so a level camera's known horizon gives a far better height.
 """
 
 from __future__ import annotations
@@ -118,13 +123,58 @@ def box_camera_heights(b, t, h3d, half_depth_m, fy: float) -> np.ndarray:
     return np.where(segment > h, above, segment)
 
 
+def implied_object_heights(b, t, height_m: float, half_depth_m, fy: float) -> np.ndarray:
+    """Per object, the 3D height its 2D box implies for a level camera of height ``height_m``: the
+    inverse of :func:`box_camera_heights`, ``h = H (b - t) / b - 2 e max(t, 0) / f``, affine in
+    ``H`` (arguments as there).
+
+    >>> b, t = 100 * 2.0 / 9, 100 * (2.0 - 1.5) / 11  # the car of box_camera_heights' example
+    >>> round(float(implied_object_heights(b, t, 2.0, 1.0, 100.0)[0]), 9)
+    1.5
+    """
+    b, t, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (b, t, half_depth_m))
+    return height_m * (b - t) / b - 2 * e * np.maximum(t, 0.0) / fy
+
+
+def _height_of_least_residual(b, t, h3d, e, fy: float) -> tuple[float, float, int, float]:
+    """The camera height at which the boxes' implied object heights (:func:`implied_object_heights`,
+    ``H a_i - c_i`` with ``a_i = (b_i - t_i) / b_i`` and ``c_i = 2 e_i max(t_i, 0) / f``) average to
+    the priors ``h3d``, each object weighted by ``1 / h3d`` (a relative residual): ``H = sum((h_i +
+    c_i) / h_i) / sum(a_i / h_i)``. A moment estimate rather than least squares, because ``a_i``
+    holds the object's true height: its scatter about a class prior would shrink a least-squares
+    slope, while the mean of the implied heights is the mean of the true ones. Objects beyond
+    ``INLIER_SIGMAS`` robust deviations of the relative residual are left out (up to five rounds).
+    Returns the height, its standard error, the inliers and their mean squared relative residual."""
+    a = (b - t) / b / h3d
+    c = 1.0 + 2 * e * np.maximum(t, 0.0) / (fy * h3d)
+    keep = np.ones(len(a), bool)
+    for _ in range(5):
+        H = float(c[keep].sum() / a[keep].sum())
+        r = H * a - c
+        med = float(np.median(r))
+        spread = _MAD_TO_SIGMA * float(np.median(np.abs(r - med)))
+        new = np.abs(r - med) <= INLIER_SIGMAS * spread if spread > 0 else np.ones(len(a), bool)
+        if (new == keep).all():
+            break
+        keep = new
+    n = int(keep.sum())
+    H = float(c[keep].sum() / a[keep].sum())
+    r = H * a[keep] - c[keep]
+    mse = float((r ** 2).mean())
+    # the delta method on the ratio of means: var(H) = var(H a - c) / (n mean(a)^2)
+    se = float(np.std(r, ddof=1) / (math.sqrt(n) * a[keep].mean())) if n > 1 else float("nan")
+    return H, se, n, mse
+
+
 def fit_box_camera_height(v_bottom, v_top, h3d, half_depth_m, fy: float, *, horizon: float | None = None,
                           min_objects: int | None = None, default_height_m: float | None = None,
                           default_horizon: float | None = None) -> HeightEstimate:
-    """:func:`fit_camera_height` for 2D boxes of 3D boxes (:func:`box_camera_heights`): the horizon
-    where the objects' corrected heights agree best (unless given), then their robust mean.
-    ``v_bottom``, ``v_top``: the boxes' bottom and top rows, pixels; the rest as
-    :func:`box_camera_heights`; fallbacks as :func:`fit_camera_height`."""
+    """:func:`fit_camera_height` for 2D boxes of 3D boxes (:func:`box_camera_heights`): the height
+    at which the heights the boxes imply (:func:`implied_object_heights`) average to ``h3d``, in
+    relative terms (with class priors for ``h3d`` their scatter averages out), at the horizon where
+    they match ``h3d`` closest (unless given). ``v_bottom``, ``v_top``: the boxes'
+    bottom and top rows, pixels; the rest as :func:`box_camera_heights`; fallbacks as
+    :func:`fit_camera_height`."""
     v, top, h3, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (v_bottom, v_top, h3d, half_depth_m))
     if not (len(v) == len(top) == len(h3) == len(e)):
         raise ValueError(f"v_bottom, v_top, h3d and half_depth_m differ in length: {len(v)}, {len(top)}, "
@@ -134,33 +184,30 @@ def fit_box_camera_height(v_bottom, v_top, h3d, half_depth_m, fy: float, *, hori
     if line.fallback:
         return line
     ok = np.isfinite(v) & np.isfinite(top) & np.isfinite(h3) & np.isfinite(e) & (v > top) & (h3 > 0) & (e >= 0)
-    v_h = line.horizon_v if horizon is not None else _horizon_of_least_spread(v[ok], top[ok], h3[ok], e[ok], fy,
-                                                                               line.horizon_v)
-    ok &= v > v_h  # a bottom edge above the horizon is not on the ground before the camera
+    v_h = line.horizon_v if horizon is not None else _horizon_of_least_residual(v[ok], top[ok], h3[ok], e[ok], fy,
+                                                                                 line.horizon_v)
+    ok &= v > v_h + 1.0  # a bottom edge at or above the horizon is not on the ground before the camera
     if ok.sum() < max(2, line.n_used // 2):
         return line
-    H, se, n_used = _robust_mean(box_camera_heights(v[ok] - v_h, top[ok] - v_h, h3[ok], e[ok], fy))
+    H, se, n_used, _ = _height_of_least_residual(v[ok] - v_h, top[ok] - v_h, h3[ok], e[ok], fy)
     return HeightEstimate(H, v_h, se, line.horizon_se_px, len(v), n_used)
 
 
-def _horizon_of_least_spread(v, top, h3d, e, fy: float, start: float, *, reach_px: float = 20.0) -> float:
-    """The horizon row at which the objects' corrected heights agree best (least median absolute
-    deviation relative to their median: a horizon lower in the image shrinks every height),
-    searched on ever finer grids around ``start`` (the line fit's horizon, which the boxes' depth
-    extent biases). At the true horizon of noise-free boxes every object gives the
-    same height."""
-    def spread(v_h):
+def _horizon_of_least_residual(v, top, h3d, e, fy: float, start: float, *, reach_px: float = 20.0) -> float:
+    """The horizon row at which the boxes' implied heights match ``h3d`` best (the least mean squared
+    relative residual of :func:`_height_of_least_residual`), searched on ever finer grids around
+    ``start`` (the line fit's horizon, which the boxes' depth extent and the priors' scatter bias).
+    At the true horizon of noise-free boxes with their own heights every residual is 0."""
+    def loss(v_h):
         ok = v > v_h + 1.0
         if ok.sum() < 2:
             return np.inf
-        H = box_camera_heights(v[ok] - v_h, top[ok] - v_h, h3d[ok], e[ok], fy)
-        med = float(np.median(H))
-        return float(np.median(np.abs(H - med))) / med if med > 0 else np.inf  # relative: scale-free
+        return _height_of_least_residual(v[ok] - v_h, top[ok] - v_h, h3d[ok], e[ok], fy)[3]
 
     best, step = start, reach_px / 40
     for _ in range(4):  # 81 points a round, each round 40x finer: 0.5 px, 1/80 px, ...
         grid = best + step * np.arange(-40, 41)
-        best = float(grid[int(np.argmin([spread(g) for g in grid]))])
+        best = float(grid[int(np.argmin([loss(g) for g in grid]))])
         step /= 40
     return best
 

@@ -67,6 +67,22 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     return [float(np.median(a)) if len(a) else 0.0 for a in per_class], [len(a) for a in per_class]
 
 
+def label_sizes_from_labels(datasets, *, targets: TargetConfig) -> dict[str, list[float]]:
+    """Per class, the mean 3D size ``[h, w, l]`` (metres) of the training labels that the targets
+    keep (classes without any are left out): the size priors of the camera-height estimator
+    (:mod:`charm3r.engine.height`), saved with each checkpoint."""
+    sums: dict[str, np.ndarray] = {}
+    counts: dict[str, int] = {}
+    for ds in datasets:
+        for i in range(len(ds)):
+            s = ds[i]
+            for o in shift_objects(s.objects, s.calib.offset_m):
+                if keep_for_training(o, targets):
+                    sums[o.cls] = sums.get(o.cls, np.zeros(3)) + np.asarray(o.dims_hwl, np.float64)
+                    counts[o.cls] = counts.get(o.cls, 0) + 1
+    return {c: [round(float(x), 4) for x in sums[c] / counts[c]] for c in sorted(sums)}
+
+
 def input_focal_px(sample: Sample, input_wh) -> float:
     """The focal length (px, rows) of ``sample`` as the network sees it, after the resize to
     ``input_wh`` (the image header is read, not the pixels)."""

@@ -27,7 +27,8 @@ from ..data.targets import TARGET_CLASSES
 from ..errors import ConfigError, NonFiniteError
 from ..model import Detector
 from .config import Config, config_from_dict
-from .data import EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, input_focal_px, run_frames
+from .data import (EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, input_focal_px,
+                   label_sizes_from_labels, run_frames)
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_options, loss_terms
 
 CHECKPOINT_VERSION = 1
@@ -229,7 +230,9 @@ class _Run:
         self.steps_per_epoch = EpochSampler.steps_per_epoch(len(self.dataset), cfg.optim.batch_size)
         # the focal length the network learns at (predict warns on images far from it)
         self.meta = {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(),
-                     "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames)}
+                     "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames),
+                     # the size priors of the camera-height estimator (charm3r.engine.height)
+                     "label_sizes_hwl": label_sizes_from_labels(frames, targets=cfg.targets)}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
             self._alpha_from_labels(frames)
         self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
