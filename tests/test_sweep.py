@@ -9,7 +9,8 @@ import charm3r.study.testing as testing
 import charm3r.train as train_pkg
 from charm3r.errors import ConfigError
 from charm3r.study.report import by_height_md, method_styles, table_md
-from charm3r.study.sweep import MERGED, METHODS, WARPED, Study, _trained, plan, run_sweep, select
+from charm3r.study.sweep import (MERGED, METHODS, WARPED, Study, _trained, part_generate_config, plan, run_sweep,
+                                 select)
 
 from test_train import REPO, tiny_overrides
 
@@ -62,6 +63,26 @@ def test_plan_and_bad_studies(small_dataset, tmp_path):
     bad.write_text(f"data: {root}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [source]\ntest_heights: [99]\n")
     with pytest.raises(ConfigError, match=r"test heights \[99\] are not in"):
         plan(Study.load(bad))
+
+
+def test_a_part_renders_only_the_training_heights_it_trains_at(tmp_path):
+    # a first part (Source) need not wait for the Oracle's frames; a later part grows the folder
+    data = tmp_path / "d"
+    study_file = tmp_path / "s.yaml"
+    study_file.write_text(f"data: {data}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [source, oracle, augment]\n"
+                          "test_heights: all\ngenerate:\n  train_heights: [-27, 0, 30]\n  seed: 1\n")
+    study = Study.load(study_file)
+    every = plan(study, heights=[-27, 0, 30])
+
+    def heights(only):
+        return part_generate_config(study, select(every, only)).train_heights
+
+    assert heights(["source"]) == (0,) and heights(["oracle"]) == (-27, 30) and heights(None) == (-27, 0, 30)
+    assert heights(["augment"]) == (-27, 0)  # trained at the heights of the study's data it is given
+    data.mkdir()
+    (data / "generate.json").write_text('{"train_heights": [0, 30]}')  # a folder is grown, never shrunk
+    assert heights(["source"]) == (0, 30)
+    assert part_generate_config(study, select(every, ["source"])).seed == 1  # the rest as the study says
 
 
 @pytest.mark.parametrize("path", sorted((REPO / "configs" / "studies").glob("*.yaml")), ids=lambda p: p.name)

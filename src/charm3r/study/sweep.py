@@ -177,9 +177,23 @@ class Model:
         return self.base or self.name
 
 
-def plan(study: Study) -> list[Model]:
-    """Every model the study trains or tests, with the heights it is tested at (trained ones first)."""
-    heights = study.heights()
+def part_generate_config(study: Study, models: list[Model]):
+    """The ``generate`` settings a part of the study renders: its training heights only those that
+    ``models`` train at, with the heights already in the folder (``generate`` grows a folder by
+    heights, never shrinks it), so that a first part need not wait for the Oracle's frames."""
+    import dataclasses
+
+    cfg = study.generate_config()
+    recipe = Path(study.data) / "generate.json"
+    have = set(json.loads(recipe.read_text()).get("train_heights", ())) if recipe.is_file() else set()
+    need = {h for m in models for h in m.train_heights} & set(cfg.train_heights)
+    return dataclasses.replace(cfg, train_heights=tuple(sorted(need | have)))
+
+
+def plan(study: Study, heights: list[int] | None = None) -> list[Model]:
+    """Every model the study trains or tests, with the heights it is tested at (trained ones first);
+    ``heights``: the test heights (default the study's, checked against its data folder)."""
+    heights = study.heights() if heights is None else heights
     out = []
     for method in study.methods:
         if method in WARPED or method in MERGED:
@@ -320,7 +334,11 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
         from ..synth import generate
 
         log.info("dataset %s (rendered if missing; resumable)", study.data)
-        generate(study.data, study.generate_config(), workers=max(1, min(2, os.cpu_count() or 1)),
+        # the part's models as they will be once the folder holds every validation height
+        gen = study.generate_config()
+        part = select(plan(study, heights=sorted(gen.val_heights) if study.test_heights == "all"
+                           else list(study.test_heights)), only, seeds, source=study.source)
+        generate(study.data, part_generate_config(study, part), workers=max(1, min(2, os.cpu_count() or 1)),
                  progress=progress)
     every = plan(study)
     models = select(every, only, seeds, source=study.source)
