@@ -20,8 +20,10 @@ sweep started again resumes; the report is rebuilt from the metrics files alone,
 so it does not depend on how many times the sweep was interrupted.
 
 A long study runs in parts: ``--only source,charm3r --seeds 0`` trains and tests those models
-alone, and the report covers every model of the study whose tests are all there. ``timings.json``
-adds up the seconds each model spent training and testing, over every part and resume.
+alone, and the report covers every model of the study whose tests are all there; a study's
+``generate:`` section then renders only the training heights that the part's models train at
+(:func:`part_generate_config`). ``timings.json`` adds up the seconds each model spent training and
+testing, over every part and resume.
 """
 
 from __future__ import annotations
