@@ -253,8 +253,8 @@ def main() -> int:
         return 0
     if not args.charm3r:
         p.error("--charm3r is required for heights and pitch")
-    model, cfg = model_from_checkpoint(args.charm3r)
-    sizes = training_label_sizes(load_checkpoint(args.charm3r), cfg)
+    ckpt = load_checkpoint(args.charm3r)
+    model, cfg = model_from_checkpoint(args.charm3r, loaded=ckpt)
     # the rows kept for resuming belong to this checkpoint (and Source's) and these data
     key = hashlib.sha256(Path(args.charm3r).read_bytes() + (Path(args.source).read_bytes() if args.source else b"")
                          + str(args.data).encode() + str(args.frames).encode() + args.prior.encode()
@@ -279,6 +279,7 @@ def main() -> int:
         return 0
     source = model_from_checkpoint(args.source) if args.source else None
     data = Path(args.data or "data/recipe")
+    sizes = training_label_sizes(ckpt, cfg)  # the class reading's
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
         row = _cached(rows_dir / f"dh{dh:+d}.json",

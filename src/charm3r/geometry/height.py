@@ -133,7 +133,14 @@ def implied_object_heights(b, t, height_m: float, half_depth_m, fy: float) -> np
     1.5
     """
     b, t, e = (np.asarray(a, dtype=np.float64).reshape(-1) for a in (b, t, half_depth_m))
-    return height_m * (b - t) / b - 2 * e * np.maximum(t, 0.0) / fy
+    slope, offset = _implied_height_terms(b, t, e, fy)
+    return height_m * slope - offset
+
+
+def _implied_height_terms(b, t, e, fy: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`implied_object_heights` as ``H * slope - offset``: ``slope = (b - t) / b``, ``offset =
+    2 e max(t, 0) / f``."""
+    return (b - t) / b, 2 * e * np.maximum(t, 0.0) / fy
 
 
 def _height_of_least_residual(b, t, h3d, e, fy: float) -> tuple[float, float, int, float]:
@@ -145,11 +152,11 @@ def _height_of_least_residual(b, t, h3d, e, fy: float) -> tuple[float, float, in
     slope, while the mean of the implied heights is the mean of the true ones. Objects beyond
     ``INLIER_SIGMAS`` robust deviations of the relative residual are left out (up to five rounds).
     Returns the height, its standard error, the inliers and their mean squared relative residual."""
-    a = (b - t) / b / h3d
-    c = 1.0 + 2 * e * np.maximum(t, 0.0) / (fy * h3d)
+    slope, offset = _implied_height_terms(b, t, e, fy)
+    a, c = slope / h3d, 1.0 + offset / h3d  # relative: H a - c = (implied height - prior) / prior
     keep = np.ones(len(a), bool)
+    H = float(c.sum() / a.sum())
     for _ in range(5):
-        H = float(c[keep].sum() / a[keep].sum())
         r = H * a - c
         med = float(np.median(r))
         spread = _MAD_TO_SIGMA * float(np.median(np.abs(r - med)))
@@ -157,8 +164,8 @@ def _height_of_least_residual(b, t, h3d, e, fy: float) -> tuple[float, float, in
         if (new == keep).all():
             break
         keep = new
+        H = float(c[keep].sum() / a[keep].sum())
     n = int(keep.sum())
-    H = float(c[keep].sum() / a[keep].sum())
     r = H * a[keep] - c[keep]
     mse = float((r ** 2).mean())
     # the delta method on the ratio of means: var(H) = var(H a - c) / (n mean(a)^2)

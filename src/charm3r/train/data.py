@@ -39,6 +39,17 @@ def resize_to_input(image: np.ndarray, K: np.ndarray, objects, input_wh):
     return image, K, objects, A
 
 
+def _training_objects(datasets, targets: TargetConfig):
+    """``(sample, object)`` for every labelled object of the frames that the training targets keep,
+    in the camera frame."""
+    for ds in datasets:
+        for i in range(len(ds)):
+            s = ds[i]
+            for o in shift_objects(s.objects, s.calib.offset_m):
+                if keep_for_training(o, targets):
+                    yield s, o
+
+
 def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_lever_px: float = 0.5):
     """Per class (``TARGET_CLASSES`` order), the median over the training labels of the alpha that
     puts CHARM3R's bottom centre ``v_b`` (eq. 4, GT boxes and projected GT 3D centres) on the
@@ -50,16 +61,12 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     from ..model.ground import fit_alpha
 
     cls, v_c, v_b, v_c2d, h2d = [], [], [], [], []
-    for ds in datasets:
-        for i in range(len(ds)):
-            s = ds[i]
-            for o in shift_objects(s.objects, s.calib.offset_m):
-                if keep_for_training(o, targets):
-                    cls.append(TARGET_CLASSES.index(o.cls))
-                    v_c.append(project_points(box3d_center(o.location, o.dims_hwl), s.calib.K)[1])
-                    v_b.append(project_points(o.location, s.calib.K)[1])
-                    v_c2d.append((o.box2d[1] + o.box2d[3]) / 2)
-                    h2d.append(o.box2d[3] - o.box2d[1])
+    for s, o in _training_objects(datasets, targets):
+        cls.append(TARGET_CLASSES.index(o.cls))
+        v_c.append(project_points(box3d_center(o.location, o.dims_hwl), s.calib.K)[1])
+        v_b.append(project_points(o.location, s.calib.K)[1])
+        v_c2d.append((o.box2d[1] + o.box2d[3]) / 2)
+        h2d.append(o.box2d[3] - o.box2d[1])
     cls, v_c, v_b, v_c2d, h2d = (np.asarray(x, np.float64) for x in (cls, v_c, v_b, v_c2d, h2d))
     ok = np.abs(v_c - v_c2d) >= min_lever_px if mode == "product" else np.ones(len(cls), bool)
     alpha = fit_alpha(v_b[ok], v_c[ok], v_c2d[ok], h2d[ok], mode=mode)
@@ -73,13 +80,9 @@ def label_sizes_from_labels(datasets, *, targets: TargetConfig) -> dict[str, lis
     (:mod:`charm3r.engine.height`), saved with each checkpoint."""
     sums: dict[str, np.ndarray] = {}
     counts: dict[str, int] = {}
-    for ds in datasets:
-        for i in range(len(ds)):
-            s = ds[i]
-            for o in shift_objects(s.objects, s.calib.offset_m):
-                if keep_for_training(o, targets):
-                    sums[o.cls] = sums.get(o.cls, np.zeros(3)) + np.asarray(o.dims_hwl, np.float64)
-                    counts[o.cls] = counts.get(o.cls, 0) + 1
+    for _, o in _training_objects(datasets, targets):
+        sums[o.cls] = sums.get(o.cls, np.zeros(3)) + np.asarray(o.dims_hwl, np.float64)
+        counts[o.cls] = counts.get(o.cls, 0) + 1
     return {c: [round(float(x), 4) for x in sums[c] / counts[c]] for c in sorted(sums)}
 
 
