@@ -97,3 +97,22 @@ def test_heads_stay_float32_under_bfloat16_autocast():
     # the fused depth keeps float32 resolution: not on bfloat16's grid (8 bits: 0.25 m steps at 40 m)
     z = out.rois.z
     assert (z.to(torch.bfloat16).float() != z).any()
+
+
+@pytest.mark.parametrize("rays", ["uv", "u"])
+def test_roi_rays_u_does_not_read_the_image_row(rays):
+    """Moving the principal point down by 20 px gives every ROI other vertical ray coordinates and
+    the same horizontal ones: the ``uv`` head's outputs change, the ``u`` head's do not."""
+    from charm3r.model.heads import RoiHead
+
+    torch.manual_seed(0)
+    head = RoiHead(channels=8, rays=rays).eval()
+    with torch.no_grad():
+        head.out.weight.normal_(0.0, 0.1)  # away from the zero init, whose output is constant
+    feat, onehot = torch.randn(2, 8, 48, 112), torch.eye(3)[CLS]
+    moved = K.clone()
+    moved[:, 1, 2] += 20.0
+    a, b = head(feat, BOXES, K, onehot), head(feat, BOXES, moved, onehot)
+    diff = max(float((a[k] - b[k]).abs().max()) for k in a)
+    assert (diff == 0.0) if rays == "u" else (diff > 1e-3)
+    assert head.trunk[0].in_channels == 8 + len(rays) + 3

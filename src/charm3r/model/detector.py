@@ -64,6 +64,11 @@ class DetectorConfig:
     ``gd_to_cam`` rotation; SPEC section 3's pitch form) in training, testing and prediction; off,
     every camera is taken as level (Lemma 2, the paper's). The forward passes take the pitch as
     ``cam_pitch_rad``; this flag says whether the toolkit gives it.
+
+    ``roi_rays`` (beyond the paper): the camera-ray coordinates appended to the ROI features. ``uv``
+    (GUP Net's coordinate maps, as camera rays): both; ``u``: the horizontal one alone, so the ROI
+    head does not read an object's image row, the cue that ties a depth learned at one camera
+    height to that height (``(v_b - c_y) / f_y = H / z`` on the ground).
     """
 
     backbone: str = "regnetx_002"
@@ -80,8 +85,11 @@ class DetectorConfig:
     alpha_grad: str = "depth"
     ground_box_grad: bool = True
     ground_pitch: bool = False
+    roi_rays: str = "uv"
 
     def __post_init__(self):
+        if self.roi_rays not in ("uv", "u"):
+            raise ValueError(f"roi_rays must be uv or u, got {self.roi_rays!r}")
         if self.alpha_grad not in ("depth", "bottom"):
             raise ValueError(f"alpha_grad must be depth or bottom, got {self.alpha_grad!r}")
         if self.alpha_init not in ("labels", "zero"):
@@ -191,7 +199,7 @@ class Detector(nn.Module):
         self.neck = StrideFourNeck(in_channels=info.channels(), reductions=info.reduction(),
                                    out_channels=config.neck_channels)
         self.dense = DenseHeads(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
-        self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES))
+        self.roi = RoiHead(channels=config.neck_channels, num_classes=len(CLASS_NAMES), rays=config.roi_rays)
         self.register_buffer("mean_sizes", torch.tensor(MEAN_SIZES_HWL), persistent=False)
         # per-class start of alpha (set from the training labels; saved with the model)
         self.register_buffer("alpha_prior", torch.zeros(len(CLASS_NAMES)))

@@ -38,7 +38,8 @@ class DenseHeads(nn.Module):
 
 
 class RoiHead(nn.Module):
-    """Per-object outputs from 7x7 ``roi_align`` features with camera-ray coordinates and class one-hot.
+    """Per-object outputs from 7x7 ``roi_align`` features with camera-ray coordinates and class one-hot
+    (``rays``: ``uv`` both ray coordinates, ``u`` the horizontal one alone).
 
     Args to forward:
         feat: ``(B, C, h, w)`` stride-4 features.
@@ -48,10 +49,11 @@ class RoiHead(nn.Module):
     Returns: ``{name: (N, d)}`` as ``ROI_LAYOUT``.
     """
 
-    def __init__(self, *, channels: int, num_classes: int = 3, hidden: int = 128, stride: int = 4, roi: int = 7):
+    def __init__(self, *, channels: int, num_classes: int = 3, hidden: int = 128, stride: int = 4, roi: int = 7,
+                 rays: str = "uv"):
         super().__init__()
-        self.stride, self.roi = stride, roi
-        cin = channels + 2 + num_classes
+        self.stride, self.roi, self.rays = stride, roi, rays
+        cin = channels + len(rays) + num_classes
         self.trunk = nn.Sequential(nn.Conv2d(cin, hidden, 3, padding=1, bias=False), nn.BatchNorm2d(hidden),
                                    nn.ReLU(inplace=True), nn.AdaptiveAvgPool2d(1), nn.Flatten())
         self.out = nn.Linear(hidden, sum(ROI_LAYOUT.values()))
@@ -69,7 +71,9 @@ class RoiHead(nn.Module):
         v = b[:, 1:2] + (b[:, 3:4] - b[:, 1:2]) * t[None]
         Kb = K[boxes[:, 0].long()]
         ru = ((u - Kb[:, 0, 2:3]) / Kb[:, 0, 0:1])[:, None, None, :].expand(n, 1, self.roi, self.roi)
-        rv = ((v - Kb[:, 1, 2:3]) / Kb[:, 1, 1:2])[:, None, :, None].expand(n, 1, self.roi, self.roi)
+        rays = [ru]
+        if "v" in self.rays:
+            rays.append(((v - Kb[:, 1, 2:3]) / Kb[:, 1, 1:2])[:, None, :, None].expand(n, 1, self.roi, self.roi))
         onehot = cls_onehot[:, :, None, None].expand(-1, -1, self.roi, self.roi)
-        x = self.out(self.trunk(torch.cat([pooled, ru, rv, onehot.to(pooled.dtype)], dim=1)))
+        x = self.out(self.trunk(torch.cat([pooled, *rays, onehot.to(pooled.dtype)], dim=1)))
         return dict(zip(ROI_LAYOUT, torch.split(x, list(ROI_LAYOUT.values()), dim=1)))
