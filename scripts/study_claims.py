@@ -152,8 +152,9 @@ def targets(res: Results) -> list[str]:
                             c5 >= 1.3 * s5 and c5 > 0))
         for key in ("ap3d_70", "ap3d_50"):
             s0, c0 = ap("source", 0, key), ap("charm3r", 0, key)
-            out.append(_row(f"CHARM3R {LABELS[key]} within 3 AP of Source at 0",
-                            f"{c0:.2f} against {s0:.2f}", abs(c0 - s0) <= 3))
+            # the target guards the in-domain AP ("keeping the in-domain AP"): a gain is no failure
+            out.append(_row(f"CHARM3R {LABELS[key]} within 3 AP of Source at 0 (at most 3 below)",
+                            f"{c0:.2f} against {s0:.2f} ({c0 - s0:+.2f})", c0 >= s0 - 3))
     for h, paper in ((-27, 28), (30, 49)):
         s5, c5, o5 = ap("source", h, "ap3d_50"), ap("charm3r", h, "ap3d_50"), ap("oracle", h, "ap3d_50")
         target = f"CHARM3R closes >= 60% of the Source-to-Oracle AP3D@0.5 gap at {h:+d} (paper {paper}%)"
