@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from charm3r.data import available_heights, read_label
+from charm3r.data import available_heights, read_calib, read_label
 from charm3r.eval.metrics import depth_errors
 from charm3r.geometry import BASE_HEIGHT_M, dh_inches_to_m
 from charm3r._io import atomic_write_text
@@ -43,6 +43,22 @@ def matched(runs: Path, data: Path, model: str, dh: int):
     return depth_errors(gt, dt, min_iou=0.7)
 
 
+def size_reading(data: Path, dh: int) -> float:
+    """The median over the Moderate GT cars of ``f h3d / h2d / z``: what a depth read from the GT
+    box's height alone gives, relative to the true depth (the 2D box of a car grows as the camera
+    rises above its roof and sees its top, so the size cue itself moves with H a little)."""
+    from charm3r.eval.kitti_ap import within_difficulty
+
+    split = data / f"height{dh}" / "validation"
+    ratios = []
+    for lab in sorted((split / "label").glob("*.txt")):
+        f = read_calib(split / "calib" / lab.name).K[0, 0]
+        for o in read_label(lab):
+            if o.cls == "Car" and within_difficulty(o):
+                ratios.append(f * o.dims_hwl[0] / (o.box2d[3] - o.box2d[1]) / o.location[2])
+    return float(np.median(ratios))
+
+
 def _bin_cell(err, z, lo, hi) -> str:
     m = (z >= lo) & (z < hi)
     if not m.any():
@@ -52,15 +68,17 @@ def _bin_cell(err, z, lo, hi) -> str:
 
 def model_table(runs: Path, data: Path, model: str, heights) -> tuple[list[str], float]:
     rows, xs, ys = [], [], []
+    size0 = size_reading(data, 0)
     for dh in heights:
+        size = f"{size_reading(data, dh) / size0:.3f}"
         err, z = matched(runs, data, model, dh)
         if len(err) == 0:
-            rows.append(f"| {dh:+d} | 0 | - | - | - | " + " | ".join("-" for _ in BINS) + " |")
+            rows.append(f"| {dh:+d} | 0 | - | - | - | {size} | " + " | ".join("-" for _ in BINS) + " |")
             continue
         ratio = (err + z) / z
         xs.append(np.log(BASE_HEIGHT_M / (BASE_HEIGHT_M + dh_inches_to_m(dh))))
         ys.append(np.median(np.log(ratio)))
-        rows.append(f"| {dh:+d} | {len(err)} | {z.mean():.1f} | {err.mean():+.3f} | {np.median(ratio):.3f} | "
+        rows.append(f"| {dh:+d} | {len(err)} | {z.mean():.1f} | {err.mean():+.3f} | {np.median(ratio):.3f} | {size} | "
                     + " | ".join(_bin_cell(err, z, lo, hi) for lo, hi in BINS) + " |")
     w = float(np.polyfit(xs, ys, 1)[0]) if len(xs) >= 2 else float("nan")
     return rows, w
@@ -80,7 +98,8 @@ def main(argv=None) -> int:
     lines = ["# The regressed depth against the camera height", "",
              f"`scripts/study_why.py` on `{args.runs}` and `{args.data}`: Car detections with score >= 0.2 matched at "
              "2D IoU >= 0.7. Columns: matches, their mean GT depth (m), the MDE (m), the median `z_pred / z_gt`, "
-             "and that median per GT-depth bin (matches). A depth read from the row alone gives `H0 / H` "
+             "the same ratio for a depth read from the GT 2D box's height alone (`f h / h2d`, the Moderate GT "
+             "cars, relative to its value at dH = 0), and the first median per GT-depth bin (matches). A depth read from the row alone gives `H0 / H` "
              "(0.665 at +30, 1.829 at -27); one read from the size alone gives 1. `w`: the share of the row "
              "cue, the slope of the per-height median log ratio against `ln(H0 / H)`.", ""]
     for model in models:
@@ -89,8 +108,8 @@ def main(argv=None) -> int:
             continue
         rows, w = model_table(args.runs, args.data, model, heights)
         lines += [f"## {model}: w = {w:.3f}", "",
-                  f"| dH | n | mean z_gt | MDE | z_pred / z_gt | {bins} |",
-                  "| --- | --- | --- | --- | --- | " + " | ".join("---" for _ in BINS) + " |", *rows, ""]
+                  f"| dH | n | mean z_gt | MDE | z_pred / z_gt | size reading | {bins} |",
+                  "| --- | --- | --- | --- | --- | --- | " + " | ".join("---" for _ in BINS) + " |", *rows, ""]
     atomic_write_text(args.out, "\n".join(lines))
     print("\n".join(lines))
     return 0
