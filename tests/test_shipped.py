@@ -56,7 +56,7 @@ def test_card_reports_the_shipped_files_numbers(small_dataset, checkpoint, shipp
         assert line in text
 
 
-def test_height_table_and_predict_with_a_shipped_model(small_dataset, checkpoint, shipped, tmp_path):  # noqa: F811
+def test_height_table_and_predict_with_a_shipped_model(small_dataset, checkpoint, shipped, tmp_path, capsys):  # noqa: F811
     root, _ = small_dataset
     pt, _ = shipped
     rows = height_table({"half": pt, "full": checkpoint}, root, tmp_path / "t", heights=[-27, 0, 30], device="cpu",
@@ -69,6 +69,10 @@ def test_height_table_and_predict_with_a_shipped_model(small_dataset, checkpoint
     assert (tmp_path / "t" / "mde.png").stat().st_size > 0
     with pytest.raises(Exception, match="no validation frames at heights \\[99\\]"):
         height_table({"half": pt}, root, tmp_path / "u", heights=[99], progress=False)
+    # `charm3r heights` (what make demo runs) prints the same table, reusing the cached tests
+    assert main(["heights", f"half={pt}", f"full={checkpoint}", "--data", str(root), "--heights=-27,0,30",
+                 "--out", str(tmp_path / "t"), "--quiet"]) == 0
+    assert capsys.readouterr().out.startswith(by)
     # the shipped file runs in `charm3r predict` like any checkpoint
     images, calibs = _predict_inputs(small_dataset, tmp_path)
     assert main(["predict", str(pt), "--images", str(images), "--calib", str(calibs), "--out", str(tmp_path / "p"),
