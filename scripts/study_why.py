@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from charm3r.data import available_heights, read_calib, read_label
+from charm3r.eval.io import load_label_boxes
 from charm3r.eval.metrics import depth_errors
 from charm3r.geometry import BASE_HEIGHT_M, dh_inches_to_m
 from charm3r._io import atomic_write_text
@@ -30,16 +31,10 @@ from charm3r._io import atomic_write_text
 BINS = ((0, 15), (15, 30), (30, 45), (45, np.inf))
 
 
-def _frames(folder: Path, stems, *, with_score: bool):
-    return [read_label(folder / f"{s}.txt", with_score=with_score) for s in stems]
-
-
 def matched(runs: Path, data: Path, model: str, dh: int):
     """(z_pred - z_gt, z_gt) of the matched Car detections of ``model`` at height ``dh``."""
-    label = data / f"height{dh}" / "validation" / "label"
-    stems = sorted(p.stem for p in label.glob("*.txt"))
-    gt = _frames(label, stems, with_score=False)
-    dt = _frames(runs / "tests" / model / f"height{dh}" / "data", stems, with_score=True)
+    _, gt, dt, _ = load_label_boxes(data / f"height{dh}" / "validation" / "label",
+                                    runs / "tests" / model / f"height{dh}" / "data")
     return depth_errors(gt, dt, min_iou=0.7)
 
 
@@ -66,11 +61,11 @@ def _bin_cell(err, z, lo, hi) -> str:
     return f"{np.median((err[m] + z[m]) / z[m]):.3f} ({int(m.sum())})"
 
 
-def model_table(runs: Path, data: Path, model: str, heights) -> tuple[list[str], float]:
+def model_table(runs: Path, data: Path, model: str, sizes: dict[int, float]) -> tuple[list[str], float]:
+    """The model's rows and its ``w``; ``sizes``: the size reading per height, relative to dH = 0."""
     rows, xs, ys = [], [], []
-    size0 = size_reading(data, 0)
-    for dh in heights:
-        size = f"{size_reading(data, dh) / size0:.3f}"
+    for dh, rel in sizes.items():
+        size = f"{rel:.3f}"
         err, z = matched(runs, data, model, dh)
         if len(err) == 0:
             rows.append(f"| {dh:+d} | 0 | - | - | - | {size} | " + " | ".join("-" for _ in BINS) + " |")
@@ -102,11 +97,13 @@ def main(argv=None) -> int:
              "cars, relative to its value at dH = 0), and the first median per GT-depth bin (matches). A depth read from the row alone gives `H0 / H` "
              "(0.665 at +30, 1.829 at -27); one read from the size alone gives 1. `w`: the share of the row "
              "cue, the slope of the per-height median log ratio against `ln(H0 / H)`.", ""]
+    size0 = size_reading(args.data, 0)
+    sizes = {h: size_reading(args.data, h) / size0 for h in heights}  # the GT's, the same for every model
     for model in models:
         if not all((tests / model / f"height{h}" / "metrics.json").is_file() for h in heights):
             print(f"{model}: not tested at every height, skipped", file=sys.stderr)
             continue
-        rows, w = model_table(args.runs, args.data, model, heights)
+        rows, w = model_table(args.runs, args.data, model, sizes)
         lines += [f"## {model}: w = {w:.3f}", "",
                   f"| dH | n | mean z_gt | MDE | z_pred / z_gt | size reading | {bins} |",
                   "| --- | --- | --- | --- | --- | --- | " + " | ".join("---" for _ in BINS) + " |", *rows, ""]

@@ -242,7 +242,7 @@ def _cmd_heights(args) -> int:
     from .study.shipped import height_table
 
     heights = "all" if args.heights == "all" else _int_list(args.heights, "--heights")
-    height_table(dict(parse_named(args.models)), args.data, args.out, heights=heights, device=args.device,
+    height_table(parse_named(args.models), args.data, args.out, heights=heights, device=args.device,
                  progress=not args.quiet)
     out = Path(args.out)
     print((out / "by_height.md").read_text())

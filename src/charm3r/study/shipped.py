@@ -127,8 +127,9 @@ def model_card(*, title, name, command, cfg, config_yaml, train_data, eval_data,
 
 def height_table(models: dict, data_root, out_dir, *, heights="all", device: str = "auto",
                  progress: bool = True) -> list[dict]:
-    """Test each named checkpoint at every height (``all``: every validation height of ``data_root``);
-    write ``out_dir/results.csv``, ``by_height.md`` and ``mde.png``. Returns the rows."""
+    """Test each named checkpoint (a ``{name: checkpoint}`` dict or ``(name, checkpoint)`` pairs, as
+    :func:`~.recipe.parse_named` gives) at every height (``all``: every validation height of
+    ``data_root``); write ``out_dir/results.csv``, ``by_height.md`` and ``mde.png``. Returns the rows."""
     from ..data import available_heights
     from . import report
 
@@ -139,7 +140,7 @@ def height_table(models: dict, data_root, out_dir, *, heights="all", device: str
         raise ConfigError(f"{data_root}: no validation frames at heights {missing or hs} (has {have})")
     out = Path(out_dir)
     rows, counts = [], {}
-    for name, ckpt in models.items():
+    for name, ckpt in dict(models).items():
         if not Path(ckpt).is_file():
             raise ConfigError(f"{name}: checkpoint not found: {ckpt}")
         for h in hs:
