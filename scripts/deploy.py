@@ -135,9 +135,9 @@ def gt_heights(data: Path, heights) -> list[dict]:
     from charm3r.model.detector import MEAN_SIZES_HWL
     from charm3r.model import CLASS_NAMES
     from charm3r.data.targets import TargetConfig
-    from charm3r.train.data import label_sizes_from_labels, training_frames
+    from charm3r.train.data import label_sizes_from_labels, training_frames, training_objects
 
-    sizes = label_sizes_from_labels(training_frames(data, [0]), targets=TargetConfig())  # the class reading's
+    sizes = label_sizes_from_labels(training_objects(training_frames(data, [0]), TargetConfig()))  # the class reading's
     rows = []
     for dh in heights:
         ds = MultiHeightDataset(data, split="val", dh_inches=dh)

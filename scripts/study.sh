@@ -2,7 +2,10 @@
 # Issue 13: the height study on the recipe (configs/studies/recipe.yaml), in parts, into runs/study;
 # README "The height study on the recipe" lists the parts and how long each took. Every step is
 # resumable: run it again after an interruption and it goes on where it stopped (finished parts are
-# skipped in seconds). After each part the report files are copied to docs/results/study/.
+# skipped in seconds). After each part the report files are copied to docs/results/study/, with each
+# tested model's metrics.json under docs/results/study/tests/ (docs/results/study/ablation/tests/ for
+# part 7). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from their
+# shipped float16 copies in models/, so that a part already in git is not trained or tested again.
 # `scripts/study.sh N ...` runs only those parts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,6 +21,54 @@ report() {
     [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
   done
   return 0
+}
+
+# save_tests RUN DOCS: each tested model's metrics.json, except those of the models that restore()
+# brings back from models/ (their predictions are re-made for the qualitative figure)
+save_tests() {
+  [ -d $1/tests ] || return 0
+  local f rel
+  for f in $1/tests/*/height*/metrics.json; do
+    rel=${f#$1/tests/}
+    case $rel in source-s0/*|charm3r-s0/*) continue ;; esac
+    mkdir -p $2/tests/$(dirname $rel)
+    cp $f $2/tests/$rel
+  done
+}
+
+# restore RUN DOCS: the metrics saved by save_tests, where RUN lacks them
+restore_tests() {
+  [ -d $2/tests ] || return 0
+  local f rel
+  for f in $2/tests/*/height*/metrics.json; do
+    rel=${f#$2/tests/}
+    [ -f $1/tests/$rel ] && continue
+    mkdir -p $1/tests/$(dirname $rel)
+    cp $f $1/tests/$rel
+  done
+}
+
+restore() {
+  local m
+  for m in source charm3r; do  # part 1's models, as shipped: float16 weights, loaded into float32
+    if [ ! -f $OUT/models/$m-s0/model.pt ] && [ -f models/$m-cpu-s0.pt ]; then
+      mkdir -p $OUT/models/$m-s0
+      cp models/$m-cpu-s0.pt $OUT/models/$m-s0/model.pt
+    fi
+  done
+  restore_tests $OUT $DOCS
+  restore_tests runs/study-ablation $DOCS/ablation
+  # the times of the parts in git; a re-test of a restored model adds nothing to them
+  if [ ! -f $OUT/timings.json ] && [ -f $DOCS/timings.json ]; then
+    mkdir -p $OUT
+    $BIN/python - "$DOCS/timings.json" "$OUT/timings.json" <<'PY'
+import json, sys
+doc = json.load(open(sys.argv[1]))
+keep = {name: {k: v for k, v in entry.items() if k != "test_s" or name not in ("source-s0", "charm3r-s0")}
+        for name, entry in doc.items()}
+json.dump(dict(sorted(keep.items())), open(sys.argv[2], "w"))
+PY
+  fi
 }
 
 ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
@@ -46,9 +97,12 @@ part() {
     *) echo "no part $1 (1-7)" >&2; exit 2 ;;
   esac
   report
+  save_tests $OUT $DOCS
+  save_tests runs/study-ablation $DOCS/ablation
   echo "part $1 done: $(date)"
 }
 
+restore
 PARTS=(1 2 3 4 5 6 7)
 [ $# -gt 0 ] && PARTS=("$@")
 for n in "${PARTS[@]}"; do

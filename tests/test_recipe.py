@@ -11,7 +11,7 @@ from charm3r.data.targets import TargetConfig, build_targets
 from charm3r.geometry import Camera, box3d_center, project_points
 from charm3r.model import Detector, DetectorConfig
 from charm3r.model.ground import bottom_centre_v
-from charm3r.train.data import alpha_prior_from_labels, label_sizes_from_labels
+from charm3r.train.data import alpha_prior_from_labels, label_sizes_from_labels, training_objects
 from charm3r.train.objective import gather_rois, loss_terms
 
 K = np.array([[353.9, 0, 224], [0, 353.9, 80], [0, 0, 1.0]])
@@ -88,7 +88,7 @@ def test_alpha_prior_is_the_labels_median():
     ped = _car_with_alpha(0.7, 2, 8, cls="Pedestrian")
     frames = [Sample(f"{i:06d}", None, Calibration(P2=np.c_[K, np.zeros(3)]), Camera.level(K, 1.511), objs)
               for i, objs in enumerate([cars[:2], [cars[2], small, ped]])]
-    prior, n = alpha_prior_from_labels([_Frames(frames)], mode="product", targets=TargetConfig())
+    prior, n = alpha_prior_from_labels(training_objects([_Frames(frames)], TargetConfig()), mode="product")
     assert prior == pytest.approx([1.5, 0.7, 0.0]) and n == [3, 1, 0]
     # and the detector starts with v_b on the GT bottom centre of the median car
     m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16))
@@ -109,7 +109,7 @@ def test_label_sizes_are_the_kept_labels_means():
     ped = dataclasses.replace(_car_with_alpha(0.7, 2, 8, cls="Pedestrian"), dims_hwl=np.array([1.8, 0.5, 0.4]))
     frames = [Sample(f"{i:06d}", None, Calibration(P2=np.c_[K, np.zeros(3)]), Camera.level(K, 1.511), objs)
               for i, objs in enumerate([cars[:1], [cars[1], small, ped]])]
-    sizes = label_sizes_from_labels([_Frames(frames)], targets=TargetConfig())
+    sizes = label_sizes_from_labels(training_objects([_Frames(frames)], TargetConfig()))
     assert set(sizes) == {"Car", "Pedestrian"}  # no cyclist labelled: none given
     assert sizes["Car"] == pytest.approx([1.6, 1.9, 4.4]) and sizes["Pedestrian"] == pytest.approx([1.8, 0.5, 0.4])
 

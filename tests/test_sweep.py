@@ -167,6 +167,18 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
         raise AssertionError("a shared model was trained again")
 
     monkeypatch.setattr(train_pkg, "train", no_training)
+    # a fresh machine with the metrics back from git but the checkpoints gone: nothing is trained again
+    import shutil
+
+    e = tmp_path / "e"
+    shutil.copytree(a, e)
+    shutil.rmtree(e / "models")
+    assert run_sweep(study, e, device="cpu", progress=False) == e
+    assert (e / "results.csv").read_text() == (a / "results.csv").read_text() and not (e / "models").exists()
+    # ...but a model that an untested one reads is: UniDrive's tests gone, Source trains again
+    shutil.rmtree(e / "tests" / "unidrive-s0")
+    with pytest.raises(AssertionError, match="trained again"):
+        run_sweep(study, e, device="cpu", progress=False)
     second = write_study(tmp_path / "second.yaml", root, ("charm3r", "source"))
     c = run_sweep(second, tmp_path / "c", models_dir=a / "models", device="cpu", progress=False)
     monkeypatch.setattr(train_pkg, "train", real_train)

@@ -217,11 +217,11 @@ def test_train_command(small_dataset, tmp_path, capsys):
     assert (out / "model.pt").is_file() and load_config(out / "config.yaml") == load_config(cfg, tiny_overrides(root))
     # the training labels' mean sizes travel with the model (the camera-height estimator's priors)
     from charm3r.train import load_checkpoint
-    from charm3r.train.data import label_sizes_from_labels, run_frames
+    from charm3r.train.data import label_sizes_from_labels, run_frames, training_objects
 
     run_cfg = load_config(out / "config.yaml")
     saved = load_checkpoint(out / "model.pt")["label_sizes_hwl"]
-    assert saved == label_sizes_from_labels(run_frames(run_cfg), targets=run_cfg.targets) and "Car" in saved
+    assert saved == label_sizes_from_labels(training_objects(run_frames(run_cfg), run_cfg.targets)) and "Car" in saved
     capsys.readouterr()
     assert main(["train", cfg, "--set", "model.depth_mod=regress", "--out", str(tmp_path / "x")]) == 2
     assert "did you mean 'depth_mode'" in capsys.readouterr().err

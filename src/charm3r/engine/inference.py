@@ -119,10 +119,10 @@ def training_label_sizes(ckpt: dict, cfg) -> dict[str, list[float]] | None:
     if "label_sizes_hwl" in ckpt:
         return {c: list(map(float, v)) for c, v in ckpt["label_sizes_hwl"].items()}
     from ..errors import Charm3rError
-    from ..train.data import label_sizes_from_labels, run_frames
+    from ..train.data import label_sizes_from_labels, run_frames, training_objects
 
     try:
-        return label_sizes_from_labels(run_frames(cfg), targets=cfg.targets) or None
+        return label_sizes_from_labels(training_objects(run_frames(cfg), cfg.targets)) or None
     except (Charm3rError, OSError):
         return None
 

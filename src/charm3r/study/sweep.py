@@ -348,10 +348,15 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
     trained = Path(models_dir) if models_dir else out / "models"
     h_src = source_height_m(study.data) if any(m.method in WARPED for m in models) else None
     atomic_write_text(out / "study.yaml", Path(study_path).read_text())
+    # a model tested at all its heights is not trained again (its checkpoint may be gone with the
+    # machine while its metrics came back from git) unless a model still to test reads its weights
+    wanted = {n for m in models if not tested(out, m) for n in (m.trained, m.merge) if n}
     for i, m in enumerate(models, 1):
         run = trained / m.trained
         ckpt = run / "model.pt"
         warp, merge, loaded = None, None, None
+        if not ckpt.is_file() and m.name not in wanted and tested(out, m):
+            continue
         if m.merge is not None:
             merge = trained / m.merge / "model.pt"
         elif m.base is not None:

@@ -39,29 +39,30 @@ def resize_to_input(image: np.ndarray, K: np.ndarray, objects, input_wh):
     return image, K, objects, A
 
 
-def _training_objects(datasets, targets: TargetConfig):
+def training_objects(datasets, targets: TargetConfig) -> list:
     """``(sample, object)`` for every labelled object of the frames that the training targets keep,
-    in the camera frame."""
+    in the camera frame: the labels read once for :func:`alpha_prior_from_labels` and
+    :func:`label_sizes_from_labels`."""
+    out = []
     for ds in datasets:
         for i in range(len(ds)):
             s = ds[i]
-            for o in shift_objects(s.objects, s.calib.offset_m):
-                if keep_for_training(o, targets):
-                    yield s, o
+            out += [(s, o) for o in shift_objects(s.objects, s.calib.offset_m) if keep_for_training(o, targets)]
+    return out
 
 
-def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_lever_px: float = 0.5):
+def alpha_prior_from_labels(objects, *, mode: str, min_lever_px: float = 0.5):
     """Per class (``TARGET_CLASSES`` order), the median over the training labels of the alpha that
     puts CHARM3R's bottom centre ``v_b`` (eq. 4, GT boxes and projected GT 3D centres) on the
-    projected GT bottom centre; and the number of objects behind each. Objects are those the
-    training targets keep; with ``mode="product"`` those whose lever ``|v_c - v_c2d|`` is under
+    projected GT bottom centre; and the number of objects behind each. ``objects``: the
+    :func:`training_objects` pairs; with ``mode="product"`` those whose lever ``|v_c - v_c2d|`` is under
     ``min_lever_px`` are left out (their alpha is ill-defined). A class without objects gets 0."""
     from ..data.targets import TARGET_CLASSES
     from ..geometry import box3d_center, project_points
     from ..model.ground import fit_alpha
 
     cls, v_c, v_b, v_c2d, h2d = [], [], [], [], []
-    for s, o in _training_objects(datasets, targets):
+    for s, o in objects:
         cls.append(TARGET_CLASSES.index(o.cls))
         v_c.append(project_points(box3d_center(o.location, o.dims_hwl), s.calib.K)[1])
         v_b.append(project_points(o.location, s.calib.K)[1])
@@ -74,13 +75,13 @@ def alpha_prior_from_labels(datasets, *, mode: str, targets: TargetConfig, min_l
     return [float(np.median(a)) if len(a) else 0.0 for a in per_class], [len(a) for a in per_class]
 
 
-def label_sizes_from_labels(datasets, *, targets: TargetConfig) -> dict[str, list[float]]:
-    """Per class, the mean 3D size ``[h, w, l]`` (metres) of the training labels that the targets
-    keep (classes without any are left out): the size priors of the camera-height estimator
+def label_sizes_from_labels(objects) -> dict[str, list[float]]:
+    """Per class, the mean 3D size ``[h, w, l]`` (metres) of the :func:`training_objects` pairs'
+    labels (classes without any are left out): the size priors of the camera-height estimator
     (:mod:`charm3r.engine.height`), saved with each checkpoint."""
     sums: dict[str, np.ndarray] = {}
     counts: dict[str, int] = {}
-    for _, o in _training_objects(datasets, targets):
+    for _, o in objects:
         sums[o.cls] = sums.get(o.cls, np.zeros(3)) + np.asarray(o.dims_hwl, np.float64)
         counts[o.cls] = counts.get(o.cls, 0) + 1
     return {c: [round(float(x), 4) for x in sums[c] / counts[c]] for c in sorted(sums)}

@@ -28,7 +28,7 @@ from ..errors import ConfigError, NonFiniteError
 from ..model import Detector
 from .config import Config, config_from_dict
 from .data import (EpochSampler, RunSampler, TrainSet, alpha_prior_from_labels, input_focal_px,
-                   label_sizes_from_labels, run_frames)
+                   label_sizes_from_labels, run_frames, training_objects)
 from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_rois, loss_options, loss_terms
 
 CHECKPOINT_VERSION = 1
@@ -228,13 +228,14 @@ class _Run:
         self.dataset = TrainSet(frames, input_wh=cfg.data.input_wh, augment=cfg.augment, targets=cfg.targets,
                                 seed=cfg.train.seed)
         self.steps_per_epoch = EpochSampler.steps_per_epoch(len(self.dataset), cfg.optim.batch_size)
+        objects = training_objects(frames, cfg.targets)  # the labels, read once
         # the focal length the network learns at (predict warns on images far from it)
         self.meta = {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(),
                      "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames),
                      # the size priors of the camera-height estimator (charm3r.engine.height)
-                     "label_sizes_hwl": label_sizes_from_labels(frames, targets=cfg.targets)}
+                     "label_sizes_hwl": label_sizes_from_labels(objects)}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
-            self._alpha_from_labels(frames)
+            self._alpha_from_labels(objects)
         self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
         if ckpt is not None:
             self._load(ckpt)
@@ -256,9 +257,8 @@ class _Run:
             raise ConfigError(f"{self.last}: the run was started with another config (differs in {', '.join(diff)})")
         return ckpt
 
-    def _alpha_from_labels(self, frames) -> None:
-        cfg = self.cfg
-        prior, counts = alpha_prior_from_labels(frames, mode=cfg.model.alpha_mode, targets=cfg.targets)
+    def _alpha_from_labels(self, objects) -> None:
+        prior, counts = alpha_prior_from_labels(objects, mode=self.cfg.model.alpha_mode)
         with torch.no_grad():
             self.model.alpha_prior.copy_(torch.tensor(prior))
         if self.dist.main:
