@@ -78,24 +78,38 @@ ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
       --command "charm3r sweep $STUDY --out $OUT --only $1 --seeds 0" > /dev/null
 }
 
+# one part fits one session's machine (a training killed with the machine is lost): at most about
+# 2.5 h of training and testing (three trainings); the ablations' Source, ground-only, offline merge and CHARM3R tests
+# run with part 2, while the seed-0 ground-only model is on the machine
+SWEEP="$BIN/charm3r sweep $STUDY --out $OUT --quiet"
+ABLATION="$BIN/charm3r sweep configs/studies/recipe-ablation.yaml --out runs/study-ablation --models $OUT/models --quiet"
+
 part() {
   case $1 in
-    1) $BIN/charm3r sweep $STUDY --out $OUT --only source,charm3r --seeds 0 --quiet > /dev/null
+    1) $SWEEP --only source,charm3r --seeds 0 > /dev/null
        ship source "Source (regressed depth), rendered street scenes, seed 0"
        ship charm3r "CHARM3R, rendered street scenes, seed 0" ;;
-    2) $BIN/charm3r sweep $STUDY --out $OUT --only ground,oracle --seeds 0 --quiet > /dev/null ;;
-    3) $BIN/charm3r sweep $STUDY --out $OUT --only charm3r_aux,plucker,augment,unidrive,unidrive_pp --quiet > /dev/null ;;
-    4) $BIN/charm3r sweep $STUDY --out $OUT --only deviant,deviant_charm3r --quiet > /dev/null ;;
-    5) $BIN/charm3r sweep $STUDY --out $OUT --seeds 1 --quiet > /dev/null ;;
-    6) $BIN/charm3r sweep $STUDY --out $OUT --seeds 2 --quiet > /dev/null ;;
-    7) $BIN/charm3r sweep configs/studies/recipe-ablation.yaml --out runs/study-ablation --models $OUT/models \
-           --quiet > /dev/null
-       mkdir -p $DOCS/ablation
-       for f in results.csv ablation.md timings.json; do
-         [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
-       done ;;
-    *) echo "no part $1 (1-7)" >&2; exit 2 ;;
+    2) $SWEEP --only ground,oracle --seeds 0 > /dev/null
+       $ABLATION --only source,ground,offline_merge,charm3r > /dev/null ;;
+    3) $SWEEP --only charm3r_aux,plucker,unidrive,unidrive_pp > /dev/null
+       $ABLATION --only charm3r_official > /dev/null ;;
+    4) $SWEEP --only augment > /dev/null
+       $ABLATION --only learned > /dev/null ;;
+    5) $SWEEP --only deviant,deviant_charm3r > /dev/null ;;
+    6) $SWEEP --only source,charm3r,ground --seeds 1 > /dev/null ;;
+    7) $SWEEP --only oracle --seeds 1 > /dev/null
+       $ABLATION --only no_relu > /dev/null ;;
+    8) $SWEEP --only source,charm3r,ground --seeds 2 > /dev/null ;;
+    9) $SWEEP --only oracle --seeds 2 > /dev/null
+       $ABLATION --only sum > /dev/null ;;
+    *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
+  if [ -d runs/study-ablation ]; then
+    mkdir -p $DOCS/ablation
+    for f in results.csv ablation.md timings.json; do
+      [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
+    done
+  fi
   report
   save_tests $OUT $DOCS
   save_tests runs/study-ablation $DOCS/ablation
@@ -103,7 +117,7 @@ part() {
 }
 
 restore
-PARTS=(1 2 3 4 5 6 7)
+PARTS=(1 2 3 4 5 6 7 8 9)
 [ $# -gt 0 ] && PARTS=("$@")
 for n in "${PARTS[@]}"; do
   part "$n"
