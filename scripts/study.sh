@@ -58,17 +58,21 @@ restore() {
   done
   restore_tests $OUT $DOCS
   restore_tests runs/study-ablation $DOCS/ablation
-  # the times of the parts in git; a re-test of a restored model adds nothing to them
-  if [ ! -f $OUT/timings.json ] && [ -f $DOCS/timings.json ]; then
-    mkdir -p $OUT
-    $BIN/python - "$DOCS/timings.json" "$OUT/timings.json" <<'PY'
+  restore_timings $OUT $DOCS
+  restore_timings runs/study-ablation $DOCS/ablation
+}
+
+# restore_timings RUN DOCS: the times of the parts in git; a re-test of part 1's models adds nothing
+restore_timings() {
+  [ ! -f $1/timings.json ] && [ -f $2/timings.json ] || return 0
+  mkdir -p $1
+  $BIN/python - "$2/timings.json" "$1/timings.json" <<'PY'
 import json, sys
 doc = json.load(open(sys.argv[1]))
 keep = {name: {k: v for k, v in entry.items() if k != "test_s" or name not in ("source-s0", "charm3r-s0")}
         for name, entry in doc.items()}
-json.dump(dict(sorted(keep.items())), open(sys.argv[2], "w"))
+json.dump(dict(sorted((k, v) for k, v in keep.items() if v)), open(sys.argv[2], "w"))
 PY
-  fi
 }
 
 ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
@@ -117,6 +121,10 @@ part() {
 }
 
 restore
+# every report holds part 1's two models, whose metrics are not saved (their predictions make the
+# qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done)
+$SWEEP --only source,charm3r --seeds 0 > /dev/null
+[ -d $DOCS/ablation/tests ] && $ABLATION --only source,charm3r > /dev/null
 PARTS=(1 2 3 4 5 6 7 8 9)
 [ $# -gt 0 ] && PARTS=("$@")
 for n in "${PARTS[@]}"; do
