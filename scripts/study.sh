@@ -4,8 +4,9 @@
 # resumable: run it again after an interruption and it goes on where it stopped (finished parts are
 # skipped in seconds). After each part the report files are copied to docs/results/study/, with each
 # tested model's metrics.json under docs/results/study/tests/ (docs/results/study/ablation/tests/ for
-# part 7). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from their
-# shipped float16 copies in models/, so that a part already in git is not trained or tested again.
+# the ablations). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from
+# their shipped float16 copies in models/ (tested again first: every report holds them), so that a
+# part already in git is not trained or tested again.
 # `scripts/study.sh N ...` runs only those parts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -20,6 +21,12 @@ report() {
            ap3d_70.png ap_by_distance.png ap_by_iou.png qualitative_h30.png; do
     [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
   done
+  if [ -d runs/study-ablation ]; then  # the ablations' own report files
+    mkdir -p $DOCS/ablation
+    for f in results.csv ablation.md timings.json; do
+      [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
+    done
+  fi
   return 0
 }
 
@@ -108,12 +115,6 @@ part() {
        $ABLATION --only sum > /dev/null ;;
     *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
-  if [ -d runs/study-ablation ]; then
-    mkdir -p $DOCS/ablation
-    for f in results.csv ablation.md timings.json; do
-      [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
-    done
-  fi
   report
   save_tests $OUT $DOCS
   save_tests runs/study-ablation $DOCS/ablation
