@@ -2,6 +2,7 @@
 
     .venv/bin/python scripts/deploy.py heights --charm3r RUN/model.pt [--source RUN/model.pt]
         [--data data/recipe] [--out docs/results/deploy] [--heights -27,0,30] [--frames N]
+        [--calibration CAL.json]
     .venv/bin/python scripts/deploy.py pitch --charm3r RUN/model.pt [--data data/pitch3]
         [--out docs/results/deploy] [--heights -27,0,30]
     .venv/bin/python scripts/deploy.py gt-heights [--data data/recipe] [--heights -27,0,30]
@@ -12,7 +13,9 @@ CHARM3R model give the camera height per folder and per image (level horizon), i
 of ``charm3r.engine.height`` (the class reading with the checkpoint's training-label sizes), and
 per folder with the horizon fitted too; their errors against the calib's true height; then CHARM3R's Car
 AP3D@0.5 (AP40 Moderate) with the true height and with the folder's estimate, beside Source's
-(which reads no height). Writes ``heights.csv`` and ``heights.md``.
+(which reads no height). With ``--calibration`` (a file of ``charm3r calibrate-height``, made on
+other frames than these), the estimates mapped back through it too, and CHARM3R's AP with the
+calibrated folder estimate. Writes ``heights.csv`` and ``heights.md``.
 
 ``pitch``: on a validation set rendered with ``generate --pitch-jitter 3``, CHARM3R with its
 ground branch taking each camera's pitch (``--ground-pitch on``) against the level camera of
@@ -44,7 +47,7 @@ import numpy as np
 from charm3r._io import atomic_write_json, atomic_write_text
 from charm3r.data import MultiHeightDataset
 from charm3r.engine import run_test, training_label_sizes
-from charm3r.engine.height import PRIORS, fit_heights, ground_objects, with_heights
+from charm3r.engine.height import PRIORS, HeightCalibration, fit_heights, ground_objects, with_heights
 from charm3r.geometry import BASE_HEIGHT_M, PAPER_DH_INCHES
 from charm3r.train import load_checkpoint, model_from_checkpoint
 
@@ -91,6 +94,27 @@ def one_height(dh: int, model, cfg, sizes, source, data: Path, best_prior: str, 
     row["source_ap3d_50"] = round(ap50(run_test(source[0], samples, **{**test, "input_wh": source[1].data.input_wh})),
                                   2) if source else ""
     return row
+
+
+CALIBRATED_COLUMNS = ("folder_calibrated_err_cm", "image_calibrated_median_abs_err_cm", "charm3r_ap3d_50_calibrated")
+
+
+def one_calibrated(dh: int, model, cfg, sizes, data: Path, prior: str, frames: int | None, cal) -> dict:
+    """The folder and per-image estimates of ``prior`` mapped back through the HeightCalibration
+    ``cal``, and CHARM3R's AP3D@0.5 with the calibrated folder estimate."""
+    samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))[:frames]
+    H = samples[0].cam_height_m
+    kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=0.05)
+    objs = ground_objects(model, samples, sizes_hwl=sizes, **kw)
+    folder = cal.apply(fit_heights(objs, samples, pooled=True, prior=prior, fallback_m=BASE_HEIGHT_M))
+    image = cal.apply(fit_heights(objs, samples, pooled=False, prior=prior, fallback_m=BASE_HEIGHT_M))
+    test = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
+                progress=False)
+    moved = with_heights(samples, [e.height_m for e in folder])
+    return {"folder_calibrated_err_cm": round(100 * (folder[0].height_m - H), 2),
+            "image_calibrated_median_abs_err_cm": round(100 * float(np.median(
+                [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2),
+            "charm3r_ap3d_50_calibrated": round(ap50(run_test(model, moved, **test)), 2)}
 
 
 PITCH_COLUMNS = ("dh_inches", "ground", "frames", "ap3d_50", "mde_mean", "mde_n", "mde_reg", "mde_ground")
@@ -242,6 +266,8 @@ def main() -> int:
     p.add_argument("--prior", default="class", choices=READINGS,
                    help="heights: the estimate CHARM3R's AP is measured with (default class)")
     p.add_argument("--frames", type=int, default=None, help="heights: only the first N validation frames (a quick look)")
+    p.add_argument("--calibration", default=None, metavar="JSON",
+                   help="heights: also the --prior estimates mapped back through this charm3r calibrate-height file")
     args = p.parse_args()
     out = Path(args.out)
     if args.what == "gt-heights":
@@ -280,15 +306,22 @@ def main() -> int:
     source = model_from_checkpoint(args.source) if args.source else None
     data = Path(args.data or "data/recipe")
     sizes = training_label_sizes(ckpt, cfg)  # the class reading's
+    cal = HeightCalibration.load(args.calibration) if args.calibration else None
+    cal_key = hashlib.sha256(json.dumps(cal.to_dict()).encode()).hexdigest()[:8] if cal else ""
+    columns = COLUMNS + (CALIBRATED_COLUMNS if cal else ())
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
         row = _cached(rows_dir / f"dh{dh:+d}.json",
                       lambda: one_height(dh, model, cfg, sizes, source, data, args.prior, args.frames))
+        if cal:
+            row = {**row, **_cached(rows_dir / f"dh{dh:+d}_calibrated_{cal_key}.json",
+                                    lambda: one_calibrated(dh, model, cfg, sizes, data, args.prior, args.frames, cal))}
         rows.append(row)
-        print(" | ".join(str(row[c]) for c in COLUMNS), flush=True)
-    _write_table(out, "heights", COLUMNS, rows, f"CHARM3R {args.charm3r}, Source {args.source}, data {data} val; "
+        print(" | ".join(str(row[c]) for c in columns), flush=True)
+    _write_table(out, "heights", columns, rows, f"CHARM3R {args.charm3r}, Source {args.source}, data {data} val; "
                  f"AP with the folder estimate of the {args.prior} reading; heights with the level camera's horizon "
-                 f"except folder_fit_horizon_err_cm and folder_pitch_deg (the {args.prior} reading, horizon fitted)")
+                 f"except folder_fit_horizon_err_cm and folder_pitch_deg (the {args.prior} reading, horizon fitted)"
+                 + (f"; calibrated: the {args.prior} estimates mapped back through {args.calibration}" if cal else ""))
     return 0
 
 

@@ -138,3 +138,63 @@ def test_pitch_form_equals_lemma1_with_the_same_rotation(u, v, H, pitch_deg):
     zp = ground_depth_pitch(np.float64(v), K[1, 1], K[1, 2], H, d)
     if abs(zp) < 1e6:  # away from the horizon, where both are infinite
         assert zp == pytest.approx(z1, rel=1e-9)
+
+
+@settings(max_examples=100, deadline=None)
+@given(est=st.lists(st.floats(0.3, 3.0, **finite), min_size=2, max_size=5, unique=True),
+       gaps=st.lists(st.floats(0.05, 0.8, **finite), min_size=5, max_size=5), t=st.floats(0.0, 1.0, **finite))
+def test_height_calibration_passes_through_its_points_and_is_linear_between(est, gaps, t):
+    from charm3r.engine.height import HeightCalibration
+
+    est = sorted(est)
+    if min(np.diff(est)) < 1e-3:  # points this close make the slope ill-conditioned, not wrong
+        return
+    true = list(0.5 + np.cumsum(gaps[:len(est)]))
+    cal = HeightCalibration(estimated_m=tuple(est), true_m=tuple(true))
+    for e, h in zip(est, true):
+        assert cal(e) == pytest.approx(h, abs=1e-9)
+    # between two points: the same fraction of the way in the true heights
+    mid = est[0] + t * (est[1] - est[0])
+    assert cal(mid) == pytest.approx(true[0] + t * (true[1] - true[0]), abs=1e-9)
+    # past the ends: along the end segments
+    below, above = est[0] - 0.2, est[-1] + 0.2
+    assert cal(below) == pytest.approx(true[0] - 0.2 * (true[1] - true[0]) / (est[1] - est[0]), abs=1e-9)
+    assert cal(above) == pytest.approx(true[-1] + 0.2 * (true[-1] - true[-2]) / (est[-1] - est[-2]), abs=1e-9)
+
+
+def test_height_calibration_undoes_a_linear_drift_toward_the_training_height():
+    """An estimator that reports H0 + k (H - H0) (k < 1: pulled toward the training height H0)
+    is exact at every height once calibrated at two of them."""
+    from charm3r.engine.height import HeightCalibration
+    from charm3r.geometry import HeightEstimate
+
+    H0, k = 1.511, 0.85
+    drift = lambda H: H0 + k * (H - H0)  # noqa: E731
+    cal = HeightCalibration(estimated_m=(drift(0.8252), drift(2.273)), true_m=(0.8252, 2.273))
+    for H in (0.6, 0.9014, 1.511, 1.9682, 2.6):
+        assert cal(drift(H)) == pytest.approx(H, abs=1e-12)
+    # apply: the height mapped back and its standard error scaled by 1 / k; a fallback left alone
+    ests = [HeightEstimate(drift(2.1206), 80.0, 0.01, 0.0, 40, 35),
+            HeightEstimate(1.7, 80.0, math.nan, math.nan, 2, 0, fallback=True, reason="2 usable objects")]
+    done = cal.apply(ests)
+    assert done[0].height_m == pytest.approx(2.1206) and done[0].height_se_m == pytest.approx(0.01 / k)
+    assert done[0].n_used == 35 and done[1] is ests[1]
+
+
+def test_height_calibration_rejects_what_cannot_be_mapped_back(tmp_path):
+    from charm3r.engine.height import HeightCalibration
+    from charm3r.errors import Charm3rError
+
+    with pytest.raises(ValueError, match="rise in both"):  # a higher camera estimated lower
+        HeightCalibration(estimated_m=(1.2, 1.1), true_m=(0.8, 2.3))
+    with pytest.raises(ValueError, match=">= 2"):
+        HeightCalibration(estimated_m=(1.2,), true_m=(0.8,))
+    with pytest.raises(ValueError, match="> 0 m and finite"):
+        HeightCalibration(estimated_m=(1.2, math.nan), true_m=(0.8, 2.3))
+    bad = tmp_path / "cal.json"
+    bad.write_text('{"estimated_m": [1.0, 2.0]}')
+    with pytest.raises(Charm3rError, match="cal.json: not a height calibration"):
+        HeightCalibration.load(bad)
+    good = tmp_path / "good.json"
+    good.write_text('{"estimated_m": [1.0, 2.0], "true_m": [0.9, 2.2], "checkpoint": "m.pt"}')
+    assert HeightCalibration.load(good) == HeightCalibration(estimated_m=(1.0, 2.0), true_m=(0.9, 2.2))

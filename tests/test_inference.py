@@ -203,6 +203,60 @@ def test_predict_with_an_estimated_camera_height(small_dataset, checkpoint, tmp_
     assert "usable objects, fewer than" in capsys.readouterr().err
 
 
+def test_calibrate_height_then_predict_through_the_calibration(small_dataset, checkpoint, tmp_path, capsys):
+    """``calibrate-height`` pairs the folder estimates of frames at known heights with those
+    heights; ``predict --height-calibration`` maps its estimate back through them."""
+    import json
+
+    from charm3r.engine.height import HeightCalibration, estimate_camera_heights
+    from charm3r.geometry import BASE_HEIGHT_M
+    from charm3r.train import model_from_checkpoint
+
+    root, _ = small_dataset
+    cal_file = tmp_path / "cal.json"
+    assert main(["calibrate-height", str(checkpoint), "--data", str(root), "--split", "val", "--heights=-27,30",
+                 "--every", "1", "--height-min-score", "0", "--out", str(cal_file), "--quiet"]) == 0
+    doc = json.loads(cal_file.read_text())
+    model, cfg = model_from_checkpoint(checkpoint)
+    want = []
+    for dh in (-27, 30):
+        samples = list(MultiHeightDataset(root, split="val", dh_inches=dh))
+        est = estimate_camera_heights(model, samples, min_score=0.0, fallback_m=BASE_HEIGHT_M,
+                                      sizes_hwl=doc_sizes(checkpoint, cfg), input_wh=cfg.data.input_wh,
+                                      topk=cfg.test.topk, score_threshold=0.0)[0]
+        want.append((est.height_m, samples[0].cam_height_m))
+    assert doc["true_m"] == pytest.approx([1.511 - 27 * 0.0254, 1.511 + 30 * 0.0254])
+    assert doc["estimated_m"] == pytest.approx([e for e, _ in want], abs=1e-12)
+    assert doc["frames"] == [2, 2] and "estimated" in capsys.readouterr().out
+
+    images, calibs = _predict_inputs(small_dataset, tmp_path)
+    one = next(calibs.iterdir())
+    args = ["predict", str(checkpoint), "--images", str(images), "--calib", str(one), "--camera-height", "auto",
+            "--score-threshold", "0", "--height-min-score", "0", "--quiet"]
+    assert main(args + ["--out", str(tmp_path / "raw")]) == 0
+    # a calibration by hand: the true heights 1.2x the estimates' distance from 1 m, plus 0.1
+    (tmp_path / "hand.json").write_text(json.dumps({"estimated_m": [1.0, 2.0], "true_m": [1.1, 2.3]}))
+    assert main(args + ["--out", str(tmp_path / "cal"), "--height-calibration", str(tmp_path / "hand.json")]) == 0
+    raw = json.loads((tmp_path / "raw" / "camera_height.json").read_text())
+    cal = json.loads((tmp_path / "cal" / "camera_height.json").read_text())
+    assert cal["calibration"] == {"estimated_m": [1.0, 2.0], "true_m": [1.1, 2.3]} and raw["calibration"] is None
+    for r, c in zip(raw["frames"], cal["frames"]):
+        assert not r["fallback"] and c["height_m"] == pytest.approx(1.1 + 1.2 * (r["height_m"] - 1.0), abs=1e-12)
+        assert c["height_se_m"] == pytest.approx(1.2 * r["height_se_m"])
+    assert HeightCalibration.load(tmp_path / "hand.json")(1.5) == pytest.approx(1.7)
+    # a calibration file that is not one: the file named, nothing detected
+    (tmp_path / "bad.json").write_text("[1, 2]")
+    assert main(args + ["--out", str(tmp_path / "bad"), "--height-calibration", str(tmp_path / "bad.json")]) == 2
+    assert "bad.json: not a height calibration" in capsys.readouterr().err
+
+
+def doc_sizes(checkpoint, cfg):
+    from charm3r.engine import training_label_sizes
+    from charm3r.train import load_checkpoint
+
+    return training_label_sizes(load_checkpoint(checkpoint), cfg)
+
+
 def test_height_estimate_falls_back_from_the_horizon_fit_to_the_level_camera_to_the_default():
     from charm3r.engine.height import _fit
 

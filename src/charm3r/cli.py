@@ -107,6 +107,13 @@ def _cmd_predict(args) -> int:
     auto = args.camera_height == "auto"
     given = None if auto or args.camera_height is None else _positive_float("--camera-height", args.camera_height)
     fallback = _positive_float("--fallback-height", args.fallback_height) if args.fallback_height else None
+    if args.height_calibration and not auto:
+        raise Charm3rError("--height-calibration maps an estimated height back: it needs --camera-height auto")
+    calibration = None
+    if args.height_calibration:  # read before any work: a bad file is said at once
+        from .engine.height import HeightCalibration
+
+        calibration = HeightCalibration.load(args.height_calibration)
     samples = ImageFolder(args.images, args.calib, given if not auto else fallback, require_height=not auto)
     if args.onnx:
         from .engine.onnx import OnnxDetector
@@ -125,7 +132,7 @@ def _cmd_predict(args) -> int:
         print(line, file=sys.stderr)
     out = Path(args.out)
     if auto:
-        samples = _estimated_heights(args, model, samples, input_wh, topk, dev, out, sizes)
+        samples = _estimated_heights(args, model, samples, input_wh, topk, dev, out, sizes, calibration)
     n_obj = 0
     it = predict_samples(model, tqdm(samples, desc="predict", disable=args.quiet), input_wh=input_wh,
                          device=dev, topk=topk, score_threshold=args.score_threshold)
@@ -163,9 +170,11 @@ def _int_list(text: str, flag: str) -> list[int]:
         raise Charm3rError(f"{flag} must be comma-separated integers, got {text!r}") from None
 
 
-def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path, sizes_hwl: dict | None):
-    """``predict --camera-height auto``: the heights from a first pass, reported and saved as
-    ``OUT/camera_height.json``; the samples with them."""
+def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path, sizes_hwl: dict | None,
+                       calibration=None):
+    """``predict --camera-height auto``: the heights from a first pass (mapped back through the
+    ``HeightCalibration`` when given), reported and saved as ``OUT/camera_height.json``; the
+    samples with them."""
     import dataclasses
     import math
 
@@ -181,10 +190,13 @@ def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path
                                    min_score=args.height_min_score, fallback_m=fallback, fit_horizon=args.fit_horizon,
                                    sizes_hwl=sizes_hwl, input_wh=input_wh, device=dev, topk=topk,
                                    score_threshold=min(args.height_min_score, 0.05))
+    if calibration is not None:
+        ests = calibration.apply(ests)
     rows = [{"frame": s.frame_id, **dataclasses.asdict(e),
              "pitch_deg": math.degrees(e.pitch_rad(s.camera.K[1, 1], s.camera.K[1, 2]))} for s, e in zip(samples, ests)]
     atomic_write_json(out / "camera_height.json", {"from": args.height_from, "prior": args.height_prior,
                                                      "fit_horizon": args.fit_horizon, "sizes_hwl": sizes_hwl,
+                                                     "calibration": calibration and calibration.to_dict(),
                                                      "frames": rows})
     for row in rows[:1] if args.height_from == "folder" else rows:
         where = f"{len(rows)} images" if args.height_from == "folder" else row["frame"]
@@ -247,6 +259,42 @@ def _cmd_heights(args) -> int:
     out = Path(args.out)
     print((out / "by_height.md").read_text())
     print(f"results: {out / 'results.csv'}; MDE plot: {out / 'mde.png'}")
+    return 0
+
+
+def _cmd_calibrate_height(args) -> int:
+    from tqdm import tqdm
+
+    from ._io import atomic_write_json
+    from .data import MultiHeightDataset
+    from .engine import training_label_sizes
+    from .engine.height import calibrate_height_estimator
+    from .train import load_checkpoint, model_from_checkpoint, resolve_device
+
+    heights = _int_list(args.heights, "--heights")
+    if len(heights) < 2:
+        raise Charm3rError(f"--heights needs at least two height changes to calibrate with, got {args.heights!r}")
+    if args.every < 1 or args.frames < 1:
+        raise Charm3rError(f"--every and --frames must be >= 1, got {args.every} and {args.frames}")
+    dev = resolve_device(args.device)
+    ckpt = load_checkpoint(args.checkpoint)
+    model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
+    sizes = training_label_sizes(ckpt, cfg) if args.height_prior in ("class", "segment") else None
+    folders = []
+    for dh in heights:
+        ds = MultiHeightDataset(args.data, split=args.split, dh_inches=dh)
+        folders.append([ds[i] for i in range(0, min(len(ds), args.every * args.frames), args.every)])
+    cal = calibrate_height_estimator(model, tqdm(folders, desc="calibrate", disable=args.quiet),
+                                     prior=args.height_prior, min_score=args.height_min_score, sizes_hwl=sizes,
+                                     input_wh=cfg.data.input_wh, device=dev, topk=cfg.test.topk,
+                                     score_threshold=min(args.height_min_score, 0.05))
+    atomic_write_json(Path(args.out), {**cal.to_dict(), "checkpoint": str(args.checkpoint), "data": str(args.data),
+                                       "split": args.split, "dh_inches": heights, "frames": [len(f) for f in folders],
+                                       "every": args.every, "prior": args.height_prior,
+                                       "min_score": args.height_min_score})
+    for e, t in zip(cal.estimated_m, cal.true_m):
+        print(f"camera at {t:.4f} m: estimated {e:.4f} m ({100 * (e - t):+.2f} cm)")
+    print(f"calibration: {args.out} (charm3r predict ... --camera-height auto --height-calibration {args.out})")
     return 0
 
 
@@ -373,6 +421,9 @@ def _add_predict(sub) -> None:
     pr.add_argument("--fallback-height", default=None, metavar="H",
                     help="with --camera-height auto: the height where too few objects are found (default: the "
                          "calib's gd_to_cam height)")
+    pr.add_argument("--height-calibration", default=None, metavar="JSON",
+                    help="with --camera-height auto: map the estimate back through this calibration of the "
+                         "model's estimates at known heights (charm3r calibrate-height)")
     pr.add_argument("--out", required=True)
     pr.add_argument("--draw", action="store_true", help="also save pictures with boxes and a bird's-eye view")
     pr.add_argument("--score-threshold", type=float, default=0.05, help="detections written (default 0.05)")
@@ -380,6 +431,25 @@ def _add_predict(sub) -> None:
     pr.add_argument("--device", default="auto")
     pr.add_argument("--quiet", action="store_true")
     pr.set_defaults(func=_cmd_predict)
+
+
+def _add_calibrate_height(sub) -> None:
+    ca = sub.add_parser("calibrate-height", help="the model's folder height estimates at known heights, for "
+                                                   "predict --camera-height auto --height-calibration")
+    ca.add_argument("checkpoint", help="a trained model.pt")
+    ca.add_argument("--data", required=True, help="multi-height dataset root whose frames are at known heights")
+    ca.add_argument("--heights", required=True, help="comma-separated height changes in inches (at least two)")
+    ca.add_argument("--split", default="train", help="the split to read (default train: not the one judged)")
+    ca.add_argument("--every", type=int, default=10,
+                    help="take every N-th frame (default 10: one per scene of the rendered data)")
+    ca.add_argument("--frames", type=int, default=150, help="frames per height (default 150)")
+    ca.add_argument("--height-prior", choices=("class", "segment", "predicted", "box"), default="class",
+                    help="how an object is read (as predict's; default class)")
+    ca.add_argument("--height-min-score", type=float, default=0.3, help="as predict's (default 0.3)")
+    ca.add_argument("--out", required=True, help="the calibration's JSON file")
+    ca.add_argument("--device", default="auto")
+    ca.add_argument("--quiet", action="store_true")
+    ca.set_defaults(func=_cmd_calibrate_height)
 
 
 def _add_export(sub) -> None:
@@ -465,6 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_test(sub)
     _add_predict(sub)
     _add_export(sub)
+    _add_calibrate_height(sub)
     _add_sweep(sub)
     _add_curve(sub)
     _add_compare(sub)
@@ -493,7 +564,8 @@ OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {
            "train": {"out": "folder"}, "test": {"out": "folder"}, "predict": {"out": "folder"},
            "sweep": {"out": "folder"}, "curve": {"out": "file", "plot": "file"},
            "compare": {"out": "file", "work": "folder"}, "export": {"out": "file"},
-           "ship": {"out": "file", "work": "folder"}, "heights": {"out": "folder"}}
+           "ship": {"out": "file", "work": "folder"}, "heights": {"out": "folder"},
+           "calibrate-height": {"out": "file"}}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -134,6 +134,98 @@ def estimate_camera_heights(model, samples: Sequence[Sample], *, pooled: bool = 
                        samples, pooled=pooled, prior=prior, fallback_m=fallback_m, fit_horizon=fit_horizon)
 
 
+@dataclasses.dataclass(frozen=True)
+class HeightCalibration:
+    """A detector's folder estimates (:func:`estimate_camera_heights`, ``pooled``) made at known
+    camera heights, and the map back from an estimate to the height it was made at.
+
+    Away from its training height a detector's 2D boxes drift as its depth does, and the estimate
+    with them, toward the training height. Measured on rendered frames at a few heights (not those
+    of the validation split: :func:`calibrate_height_estimator`), the drift is undone by the
+    piecewise-linear map through the points ``(estimated_m[i], true_m[i])``, continued past the ends
+    along the end segments.
+
+    >>> cal = HeightCalibration(estimated_m=(0.90, 1.49, 2.13), true_m=(0.83, 1.51, 2.27))
+    >>> round(cal(0.90), 6), round(cal(1.195), 6), round(cal(2.13), 6)
+    (0.83, 1.17, 2.27)
+    >>> round(cal(2.45), 4)  # beyond the last point: the last segment's slope
+    2.65
+    """
+
+    estimated_m: tuple[float, ...]
+    true_m: tuple[float, ...]
+
+    def __post_init__(self):
+        est, true = np.asarray(self.estimated_m, np.float64), np.asarray(self.true_m, np.float64)
+        if est.shape != true.shape or est.ndim != 1 or len(est) < 2:
+            raise ValueError(f"a height calibration needs >= 2 (estimated, true) pairs of equal length, "
+                             f"got {len(est)} and {len(true)}")
+        if not (np.isfinite(est).all() and np.isfinite(true).all() and (est > 0).all() and (true > 0).all()):
+            raise ValueError(f"a height calibration's heights must be > 0 m and finite, got {est} and {true}")
+        if not ((np.diff(est) > 0).all() and (np.diff(true) > 0).all()):
+            raise ValueError(f"a height calibration must rise in both the estimates and the true heights (a "
+                             f"higher camera estimated higher), got estimates {est} at {true}")
+        object.__setattr__(self, "estimated_m", tuple(map(float, est)))
+        object.__setattr__(self, "true_m", tuple(map(float, true)))
+
+    def slope(self, estimate_m: float) -> float:
+        """d(true)/d(estimate) of the segment the estimate falls in."""
+        est, true = np.asarray(self.estimated_m), np.asarray(self.true_m)
+        i = int(np.clip(np.searchsorted(est, estimate_m) - 1, 0, len(est) - 2))
+        return float((true[i + 1] - true[i]) / (est[i + 1] - est[i]))
+
+    def __call__(self, estimate_m: float) -> float:
+        est, true = np.asarray(self.estimated_m), np.asarray(self.true_m)
+        i = int(np.clip(np.searchsorted(est, estimate_m) - 1, 0, len(est) - 2))
+        return float(true[i] + self.slope(estimate_m) * (estimate_m - est[i]))
+
+    def apply(self, estimates: Sequence[HeightEstimate]) -> list[HeightEstimate]:
+        """The estimates mapped back, with their standard errors scaled by the local slope; a
+        fallback keeps its default height."""
+        return [e if e.fallback else dataclasses.replace(e, height_m=self(e.height_m),
+                                                            height_se_m=e.height_se_m * self.slope(e.height_m))
+                for e in estimates]
+
+    def to_dict(self) -> dict:
+        return {"estimated_m": list(self.estimated_m), "true_m": list(self.true_m)}
+
+    @classmethod
+    def load(cls, path) -> "HeightCalibration":
+        """From the JSON file :func:`calibrate_height_estimator`'s caller wrote (``to_dict`` plus any
+        other keys, which are kept for people and ignored here)."""
+        import json
+        from pathlib import Path
+
+        from ..errors import Charm3rError
+
+        try:
+            doc = json.loads(Path(path).read_text())
+            return cls(estimated_m=tuple(doc["estimated_m"]), true_m=tuple(doc["true_m"]))
+        except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise Charm3rError(f"{path}: not a height calibration ({type(e).__name__}: {e})") from None
+
+
+def calibrate_height_estimator(model, folders: Sequence[Sequence[Sample]], *, prior: str = "class",
+                               min_score: float = MIN_SCORE, sizes_hwl: dict | None = None,
+                               **predict_kw) -> HeightCalibration:
+    """The folder estimate of each folder of frames (one camera height each, known from its calibs),
+    against that height. Use frames the estimate will not be judged on (a training split)."""
+    est, true = [], []
+    for samples in folders:
+        samples = list(samples)
+        heights = {round(s.cam_height_m, 6) for s in samples}
+        if len(heights) != 1:
+            raise ValueError(f"a calibration folder needs one camera height, got {sorted(heights)}")
+        e = estimate_camera_heights(model, samples, pooled=True, prior=prior, min_score=min_score,
+                                    fallback_m=samples[0].cam_height_m, sizes_hwl=sizes_hwl, **predict_kw)[0]
+        if e.fallback:
+            raise ValueError(f"no height estimate at {samples[0].cam_height_m:.3f} m to calibrate with: {e.reason}")
+        est.append(e.height_m)
+        true.append(samples[0].cam_height_m)
+    order = np.argsort(true)
+    return HeightCalibration(estimated_m=tuple(np.asarray(est)[order]), true_m=tuple(np.asarray(true)[order]))
+
+
 def with_heights(samples: Sequence[Sample], heights_m) -> list[Sample]:
     """The samples with their cameras at the given heights."""
     return [dataclasses.replace(s, camera=s.camera.with_height(float(h))) for s, h in zip(samples, heights_m)]
