@@ -30,28 +30,22 @@ report() {
   return 0
 }
 
-# save_tests RUN DOCS: each tested model's metrics.json, except those of the models that restore()
-# brings back from models/ (their predictions are re-made for the qualitative figure)
-save_tests() {
+# copy_metrics FROM TO save|restore: each tested model's metrics.json, FROM/tests/ to TO/tests/.
+# save (a run into docs/): every model's but part 1's two, which restore() brings back from models/
+# (their predictions are re-made for the qualitative figure); restore (docs/ into a run): those the
+# run lacks
+copy_metrics() {
   [ -d $1/tests ] || return 0
   local f rel
   for f in $1/tests/*/height*/metrics.json; do
     rel=${f#$1/tests/}
-    case $rel in source-s0/*|charm3r-s0/*) continue ;; esac
+    if [ $3 = save ]; then
+      case $rel in source-s0/*|charm3r-s0/*) continue ;; esac
+    elif [ -f $2/tests/$rel ]; then
+      continue
+    fi
     mkdir -p $2/tests/$(dirname $rel)
     cp $f $2/tests/$rel
-  done
-}
-
-# restore RUN DOCS: the metrics saved by save_tests, where RUN lacks them
-restore_tests() {
-  [ -d $2/tests ] || return 0
-  local f rel
-  for f in $2/tests/*/height*/metrics.json; do
-    rel=${f#$2/tests/}
-    [ -f $1/tests/$rel ] && continue
-    mkdir -p $1/tests/$(dirname $rel)
-    cp $f $1/tests/$rel
   done
 }
 
@@ -63,8 +57,8 @@ restore() {
       cp models/$m-cpu-s0.pt $OUT/models/$m-s0/model.pt
     fi
   done
-  restore_tests $OUT $DOCS
-  restore_tests runs/study-ablation $DOCS/ablation
+  copy_metrics $DOCS $OUT restore
+  copy_metrics $DOCS/ablation runs/study-ablation restore
   restore_timings $OUT $DOCS
   restore_timings runs/study-ablation $DOCS/ablation
 }
@@ -116,8 +110,8 @@ part() {
     *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
   report
-  save_tests $OUT $DOCS
-  save_tests runs/study-ablation $DOCS/ablation
+  copy_metrics $OUT $DOCS save
+  copy_metrics runs/study-ablation $DOCS/ablation save
   echo "part $1 done: $(date)"
 }
 
