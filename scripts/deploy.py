@@ -2,7 +2,7 @@
 
     .venv/bin/python scripts/deploy.py heights --charm3r RUN/model.pt [--source RUN/model.pt]
         [--data data/recipe] [--out docs/results/deploy] [--heights -27,0,30] [--frames N]
-        [--calibration CAL.json]
+        [--calibration NAME=CAL.json ...]
     .venv/bin/python scripts/deploy.py pitch --charm3r RUN/model.pt [--data data/pitch3]
         [--out docs/results/deploy] [--heights -27,0,30]
     .venv/bin/python scripts/deploy.py gt-heights [--data data/recipe] [--heights -27,0,30]
@@ -13,8 +13,8 @@ CHARM3R model give the camera height per folder and per image (level horizon), i
 of ``charm3r.engine.height`` (the class reading with the checkpoint's training-label sizes), and
 per folder with the horizon fitted too; their errors against the calib's true height; then CHARM3R's Car
 AP3D@0.5 (AP40 Moderate) with the true height and with the folder's estimate, beside Source's
-(which reads no height). With ``--calibration`` (a file of ``charm3r calibrate-height``, made on
-other frames than these), the estimates mapped back through it too, and CHARM3R's AP with the
+(which reads no height). With ``--calibration NAME=JSON`` (a file of ``charm3r calibrate-height``, made on
+other frames than these; repeatable), the estimates mapped back through it too, and CHARM3R's AP with the
 calibrated folder estimate. Writes ``heights.csv`` and ``heights.md``.
 
 ``pitch``: on a validation set rendered with ``generate --pitch-jitter 3``, CHARM3R with its
@@ -57,8 +57,9 @@ COLUMNS = ("dh_inches", "height_m", "frames", *(f"folder_{r}_err_cm" for r in RE
            "folder_fit_horizon_err_cm", "folder_pitch_deg", "source_ap3d_50", "charm3r_ap3d_50_known",
            "charm3r_ap3d_50_estimated")
 # 2: AP3D@0.5 (version 1 read the strict preset's 0.7 column), the box reading, score2d; 3: the class
-# reading with the training labels' sizes, the segment reading, a level horizon unless fitted
-CACHE_VERSION = b"3"
+# reading with the training labels' sizes, the segment reading, a level horizon unless fitted; 4: the
+# --prior reading's estimates kept in the row
+CACHE_VERSION = b"4"
 
 
 def ap50(doc: dict) -> float:
@@ -82,6 +83,10 @@ def one_height(dh: int, model, cfg, sizes, source, data: Path, best_prior: str, 
             [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2)
         if prior == best_prior:
             row["image_fallbacks"] = sum(e.fallback for e in image)
+            # the estimates themselves, for a calibration to map back without another pass of the model
+            row["folder_estimate_m"] = folder[0].height_m
+            row["image_estimates_m"] = [e.height_m for e in image]
+            row["image_fallback"] = [e.fallback for e in image]
     fitted = fit_heights(objs, samples, pooled=True, prior=best_prior, fallback_m=BASE_HEIGHT_M, fit_horizon=True)
     row["folder_fit_horizon_err_cm"] = round(100 * (fitted[0].height_m - H), 2)
     row["folder_pitch_deg"] = round(float(np.degrees(fitted[0].pitch_rad(samples[0].camera.K[1, 1],
@@ -96,25 +101,25 @@ def one_height(dh: int, model, cfg, sizes, source, data: Path, best_prior: str, 
     return row
 
 
-CALIBRATED_COLUMNS = ("folder_calibrated_err_cm", "image_calibrated_median_abs_err_cm", "charm3r_ap3d_50_calibrated")
+def calibrated_columns(name: str) -> tuple[str, ...]:
+    """The columns of one ``--calibration NAME=JSON``."""
+    return f"folder_{name}_err_cm", f"image_{name}_median_abs_err_cm", f"charm3r_ap3d_50_{name}"
 
 
-def one_calibrated(dh: int, model, cfg, sizes, data: Path, prior: str, frames: int | None, cal) -> dict:
-    """The folder and per-image estimates of ``prior`` mapped back through the HeightCalibration
-    ``cal``, and CHARM3R's AP3D@0.5 with the calibrated folder estimate."""
+def one_calibrated(dh: int, row: dict, model, cfg, data: Path, frames: int | None, cal) -> dict:
+    """The folder and per-image estimates of ``row`` (:func:`one_height`'s) mapped back through the
+    HeightCalibration ``cal`` (a fallback keeps its default), and CHARM3R's AP3D@0.5 with the
+    calibrated folder estimate."""
     samples = list(MultiHeightDataset(data, split="val", dh_inches=dh))[:frames]
     H = samples[0].cam_height_m
-    kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=0.05)
-    objs = ground_objects(model, samples, sizes_hwl=sizes, **kw)
-    folder = cal.apply(fit_heights(objs, samples, pooled=True, prior=prior, fallback_m=BASE_HEIGHT_M))
-    image = cal.apply(fit_heights(objs, samples, pooled=False, prior=prior, fallback_m=BASE_HEIGHT_M))
+    folder = cal(row["folder_estimate_m"])
+    image = [h if fell else cal(h) for h, fell in zip(row["image_estimates_m"], row["image_fallback"])]
     test = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk, score_threshold=cfg.test.score_threshold,
                 progress=False)
-    moved = with_heights(samples, [e.height_m for e in folder])
-    return {"folder_calibrated_err_cm": round(100 * (folder[0].height_m - H), 2),
-            "image_calibrated_median_abs_err_cm": round(100 * float(np.median(
-                [abs(e.height_m - s.cam_height_m) for e, s in zip(image, samples)])), 2),
-            "charm3r_ap3d_50_calibrated": round(ap50(run_test(model, moved, **test)), 2)}
+    return {"folder_err_cm": round(100 * (folder - H), 2),
+            "image_median_abs_err_cm": round(100 * float(np.median(
+                [abs(h - s.cam_height_m) for h, s in zip(image, samples)])), 2),
+            "ap3d_50": round(ap50(run_test(model, with_heights(samples, [folder] * len(samples)), **test)), 2)}
 
 
 PITCH_COLUMNS = ("dh_inches", "ground", "frames", "ap3d_50", "mde_mean", "mde_n", "mde_reg", "mde_ground")
@@ -132,7 +137,7 @@ def one_pitch_row(dh: int, model, cfg, data: Path, on: bool) -> dict:
 
 def _write_table(out: Path, name: str, columns, rows, title: str) -> None:
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n", extrasaction="ignore")  # rows keep more
     w.writeheader()
     w.writerows(rows)
     atomic_write_text(out / f"{name}.csv", buf.getvalue())
@@ -266,8 +271,9 @@ def main() -> int:
     p.add_argument("--prior", default="class", choices=READINGS,
                    help="heights: the estimate CHARM3R's AP is measured with (default class)")
     p.add_argument("--frames", type=int, default=None, help="heights: only the first N validation frames (a quick look)")
-    p.add_argument("--calibration", default=None, metavar="JSON",
-                   help="heights: also the --prior estimates mapped back through this charm3r calibrate-height file")
+    p.add_argument("--calibration", action="append", default=[], metavar="NAME=JSON",
+                   help="heights: also the --prior estimates mapped back through this charm3r calibrate-height "
+                        "file, in columns named NAME (repeatable)")
     args = p.parse_args()
     out = Path(args.out)
     if args.what == "gt-heights":
@@ -306,22 +312,30 @@ def main() -> int:
     source = model_from_checkpoint(args.source) if args.source else None
     data = Path(args.data or "data/recipe")
     sizes = training_label_sizes(ckpt, cfg)  # the class reading's
-    cal = HeightCalibration.load(args.calibration) if args.calibration else None
-    cal_key = hashlib.sha256(json.dumps(cal.to_dict()).encode()).hexdigest()[:8] if cal else ""
-    columns = COLUMNS + (CALIBRATED_COLUMNS if cal else ())
+    cals = {}
+    for spec in args.calibration:
+        name, sep, path = spec.partition("=")
+        if not sep or not name.isidentifier():
+            p.error(f"--calibration takes NAME=JSON with NAME a word, got {spec!r}")
+        cals[name] = (path, HeightCalibration.load(path))
+    columns = COLUMNS + tuple(c for name in cals for c in calibrated_columns(name))
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
         row = _cached(rows_dir / f"dh{dh:+d}.json",
                       lambda: one_height(dh, model, cfg, sizes, source, data, args.prior, args.frames))
-        if cal:
-            row = {**row, **_cached(rows_dir / f"dh{dh:+d}_calibrated_{cal_key}.json",
-                                    lambda: one_calibrated(dh, model, cfg, sizes, data, args.prior, args.frames, cal))}
+        for name, (_, cal) in cals.items():
+            key = hashlib.sha256(json.dumps(cal.to_dict()).encode()).hexdigest()[:8]
+            done = _cached(rows_dir / f"dh{dh:+d}_calibrated_{key}.json",
+                           lambda: one_calibrated(dh, row, model, cfg, data, args.frames, cal))
+            row = {**row, **dict(zip(calibrated_columns(name), (done["folder_err_cm"],
+                                                                 done["image_median_abs_err_cm"], done["ap3d_50"])))}
         rows.append(row)
         print(" | ".join(str(row[c]) for c in columns), flush=True)
     _write_table(out, "heights", columns, rows, f"CHARM3R {args.charm3r}, Source {args.source}, data {data} val; "
                  f"AP with the folder estimate of the {args.prior} reading; heights with the level camera's horizon "
                  f"except folder_fit_horizon_err_cm and folder_pitch_deg (the {args.prior} reading, horizon fitted)"
-                 + (f"; calibrated: the {args.prior} estimates mapped back through {args.calibration}" if cal else ""))
+                 + "".join(f"; {name}: the {args.prior} estimates mapped back through {path}"
+                           for name, (path, _) in cals.items()))
     return 0
 
 
