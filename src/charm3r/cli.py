@@ -438,7 +438,8 @@ def _add_calibrate_height(sub) -> None:
                                                    "predict --camera-height auto --height-calibration")
     ca.add_argument("checkpoint", help="a trained model.pt")
     ca.add_argument("--data", required=True, help="multi-height dataset root whose frames are at known heights")
-    ca.add_argument("--heights", required=True, help="comma-separated height changes in inches (at least two)")
+    ca.add_argument("--heights", required=True, help="comma-separated height changes in inches, at least two (write --heights=-27,0,30: "
+                                                "a leading minus would read as an option)")
     ca.add_argument("--split", default="train", help="the split to read (default train: not the one judged)")
     ca.add_argument("--every", type=int, default=10,
                     help="take every N-th frame (default 10: one per scene of the rendered data)")

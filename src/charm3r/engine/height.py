@@ -32,11 +32,14 @@ falls back: from the horizon fit to the level one, then to ``fallback_m``, and s
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
 from ..data import Sample
+from ..errors import Charm3rError
 from ..geometry import HeightEstimate, fit_box_camera_height, fit_camera_height, footprint_half_depth
 from ..model import CLASS_NAMES
 from .inference import predict_samples
@@ -158,12 +161,12 @@ class HeightCalibration:
     def __post_init__(self):
         est, true = np.asarray(self.estimated_m, np.float64), np.asarray(self.true_m, np.float64)
         if est.shape != true.shape or est.ndim != 1 or len(est) < 2:
-            raise ValueError(f"a height calibration needs >= 2 (estimated, true) pairs of equal length, "
+            raise Charm3rError(f"a height calibration needs >= 2 (estimated, true) pairs of equal length, "
                              f"got {len(est)} and {len(true)}")
         if not (np.isfinite(est).all() and np.isfinite(true).all() and (est > 0).all() and (true > 0).all()):
-            raise ValueError(f"a height calibration's heights must be > 0 m and finite, got {est} and {true}")
+            raise Charm3rError(f"a height calibration's heights must be > 0 m and finite, got {est} and {true}")
         if not ((np.diff(est) > 0).all() and (np.diff(true) > 0).all()):
-            raise ValueError(f"a height calibration must rise in both the estimates and the true heights (a "
+            raise Charm3rError(f"a height calibration must rise in both the estimates and the true heights (a "
                              f"higher camera estimated higher), got estimates {est} at {true}")
         object.__setattr__(self, "estimated_m", tuple(map(float, est)))
         object.__setattr__(self, "true_m", tuple(map(float, true)))
@@ -193,11 +196,6 @@ class HeightCalibration:
     def load(cls, path) -> "HeightCalibration":
         """From the JSON file :func:`calibrate_height_estimator`'s caller wrote (``to_dict`` plus any
         other keys, which are kept for people and ignored here)."""
-        import json
-        from pathlib import Path
-
-        from ..errors import Charm3rError
-
         try:
             doc = json.loads(Path(path).read_text())
             return cls(estimated_m=tuple(doc["estimated_m"]), true_m=tuple(doc["true_m"]))
@@ -215,11 +213,11 @@ def calibrate_height_estimator(model, folders: Sequence[Sequence[Sample]], *, pr
         samples = list(samples)
         heights = {round(s.cam_height_m, 6) for s in samples}
         if len(heights) != 1:
-            raise ValueError(f"a calibration folder needs one camera height, got {sorted(heights)}")
+            raise Charm3rError(f"a calibration folder needs one camera height, got {sorted(heights)}")
         e = estimate_camera_heights(model, samples, pooled=True, prior=prior, min_score=min_score,
                                     fallback_m=samples[0].cam_height_m, sizes_hwl=sizes_hwl, **predict_kw)[0]
         if e.fallback:
-            raise ValueError(f"no height estimate at {samples[0].cam_height_m:.3f} m to calibrate with: {e.reason}")
+            raise Charm3rError(f"no height estimate at {samples[0].cam_height_m:.3f} m to calibrate with: {e.reason}")
         est.append(e.height_m)
         true.append(samples[0].cam_height_m)
     order = np.argsort(true)
