@@ -317,14 +317,14 @@ def main() -> int:
         name, sep, path = spec.partition("=")
         if not sep or not name.isidentifier():
             p.error(f"--calibration takes NAME=JSON with NAME a word, got {spec!r}")
-        cals[name] = (path, HeightCalibration.load(path))
+        cal = HeightCalibration.load(path)
+        cals[name] = (path, cal, hashlib.sha256(json.dumps(cal.to_dict()).encode()).hexdigest()[:8])
     columns = COLUMNS + tuple(c for name in cals for c in calibrated_columns(name))
     rows = []
     for dh in (int(h) for h in (args.heights or ",".join(str(h) for h in PAPER_DH_INCHES)).split(",")):
         row = _cached(rows_dir / f"dh{dh:+d}.json",
                       lambda: one_height(dh, model, cfg, sizes, source, data, args.prior, args.frames))
-        for name, (_, cal) in cals.items():
-            key = hashlib.sha256(json.dumps(cal.to_dict()).encode()).hexdigest()[:8]
+        for name, (_, cal, key) in cals.items():
             done = _cached(rows_dir / f"dh{dh:+d}_calibrated_{key}.json",
                            lambda: one_calibrated(dh, row, model, cfg, data, args.frames, cal))
             row = {**row, **dict(zip(calibrated_columns(name), (done["folder_err_cm"],
@@ -335,7 +335,7 @@ def main() -> int:
                  f"AP with the folder estimate of the {args.prior} reading; heights with the level camera's horizon "
                  f"except folder_fit_horizon_err_cm and folder_pitch_deg (the {args.prior} reading, horizon fitted)"
                  + "".join(f"; {name}: the {args.prior} estimates mapped back through {path}"
-                           for name, (path, _) in cals.items()))
+                           for name, (path, _, _) in cals.items()))
     return 0
 
 

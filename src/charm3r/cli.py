@@ -102,6 +102,7 @@ def _cmd_predict(args) -> int:
 
     from .data import ImageFolder, write_label_folder
     from .engine import focal_warnings, predict_samples, training_focal_px, training_label_sizes
+    from .engine.height import SIZED_PRIORS
     from .train import load_checkpoint, model_from_checkpoint, resolve_device
 
     auto = args.camera_height == "auto"
@@ -127,7 +128,7 @@ def _cmd_predict(args) -> int:
         ckpt = load_checkpoint(args.checkpoint)
         model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
         input_wh, topk, focal = cfg.data.input_wh, cfg.test.topk, training_focal_px(ckpt, cfg)
-        sizes = training_label_sizes(ckpt, cfg) if auto and args.height_prior in ("class", "segment") else None
+        sizes = training_label_sizes(ckpt, cfg) if auto and args.height_prior in SIZED_PRIORS else None
     for line in focal_warnings(samples, input_wh, focal):
         print(line, file=sys.stderr)
     out = Path(args.out)
@@ -179,17 +180,16 @@ def _estimated_heights(args, model, samples, input_wh, topk: int, dev, out: Path
     import math
 
     from ._io import atomic_write_json
-    from .engine.height import estimate_camera_heights, with_heights
+    from .engine.height import SIZED_PRIORS, estimate_camera_heights, with_heights
 
     fallback = samples[0].cam_height_m if len(samples) else 0.0  # the given fallback, else the calib's
-    if sizes_hwl is None and args.height_prior in ("class", "segment"):
+    if sizes_hwl is None and args.height_prior in SIZED_PRIORS:
         print(f"warning: {args.checkpoint} carries no mean sizes of its training labels and its training data is "
               "not here; the class sizes are the detector's anchor sizes, which may not be the data's",
               file=sys.stderr)
     ests = estimate_camera_heights(model, samples, pooled=args.height_from == "folder", prior=args.height_prior,
                                    min_score=args.height_min_score, fallback_m=fallback, fit_horizon=args.fit_horizon,
-                                   sizes_hwl=sizes_hwl, input_wh=input_wh, device=dev, topk=topk,
-                                   score_threshold=min(args.height_min_score, 0.05))
+                                   sizes_hwl=sizes_hwl, input_wh=input_wh, device=dev, topk=topk)
     if calibration is not None:
         ests = calibration.apply(ests)
     rows = [{"frame": s.frame_id, **dataclasses.asdict(e),
@@ -268,7 +268,7 @@ def _cmd_calibrate_height(args) -> int:
     from ._io import atomic_write_json
     from .data import MultiHeightDataset
     from .engine import training_label_sizes
-    from .engine.height import calibrate_height_estimator
+    from .engine.height import SIZED_PRIORS, calibrate_height_estimator
     from .train import load_checkpoint, model_from_checkpoint, resolve_device
 
     heights = _int_list(args.heights, "--heights")
@@ -279,15 +279,14 @@ def _cmd_calibrate_height(args) -> int:
     dev = resolve_device(args.device)
     ckpt = load_checkpoint(args.checkpoint)
     model, cfg = model_from_checkpoint(args.checkpoint, device=dev, loaded=ckpt)
-    sizes = training_label_sizes(ckpt, cfg) if args.height_prior in ("class", "segment") else None
+    sizes = training_label_sizes(ckpt, cfg) if args.height_prior in SIZED_PRIORS else None
     folders = []
     for dh in heights:
         ds = MultiHeightDataset(args.data, split=args.split, dh_inches=dh)
         folders.append([ds[i] for i in range(0, min(len(ds), args.every * args.frames), args.every)])
     cal = calibrate_height_estimator(model, tqdm(folders, desc="calibrate", disable=args.quiet),
                                      prior=args.height_prior, min_score=args.height_min_score, sizes_hwl=sizes,
-                                     input_wh=cfg.data.input_wh, device=dev, topk=cfg.test.topk,
-                                     score_threshold=min(args.height_min_score, 0.05))
+                                     input_wh=cfg.data.input_wh, device=dev, topk=cfg.test.topk)
     atomic_write_json(Path(args.out), {**cal.to_dict(), "checkpoint": str(args.checkpoint), "data": str(args.data),
                                        "split": args.split, "dh_inches": heights, "frames": [len(f) for f in folders],
                                        "every": args.every, "prior": args.height_prior,

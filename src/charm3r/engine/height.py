@@ -45,6 +45,7 @@ from ..model import CLASS_NAMES
 from .inference import predict_samples
 
 PRIORS = ("class", "segment", "predicted", "box")
+SIZED_PRIORS = ("class", "segment")  # the readings that take the class sizes (``sizes_hwl``)
 MIN_SCORE = 0.3  # the 2D confidence of the detections behind a height estimate
 BORDER_PX = 2.0  # a box this close to the image's edge may be cut by it
 
@@ -64,8 +65,11 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, sizes_hwl: d
     ``sizes_hwl``: per class name the mean ``[h, w, l]`` of the training labels
     (:func:`charm3r.engine.training_label_sizes`); default the detector's anchor sizes
     (``model.mean_sizes``), which need not be the data's. ``predict_kw`` goes to
-    :func:`predict_samples`."""
+    :func:`predict_samples`; its ``score_threshold`` (on the 3D score) defaults to ``min(min_score,
+    0.05)``, so that no detection confident enough in 2D is dropped before ``min_score`` is applied."""
     from ..data.augment import scale_shift_affine
+
+    predict_kw.setdefault("score_threshold", min(min_score, 0.05))
 
     sizes = {name: np.asarray(model.mean_sizes[i].tolist(), np.float64) for i, name in enumerate(CLASS_NAMES)}
     sizes.update({name: np.asarray(v, np.float64) for name, v in (sizes_hwl or {}).items()})
@@ -162,25 +166,28 @@ class HeightCalibration:
         est, true = np.asarray(self.estimated_m, np.float64), np.asarray(self.true_m, np.float64)
         if est.shape != true.shape or est.ndim != 1 or len(est) < 2:
             raise Charm3rError(f"a height calibration needs >= 2 (estimated, true) pairs of equal length, "
-                             f"got {len(est)} and {len(true)}")
+                               f"got {len(est)} and {len(true)}")
         if not (np.isfinite(est).all() and np.isfinite(true).all() and (est > 0).all() and (true > 0).all()):
             raise Charm3rError(f"a height calibration's heights must be > 0 m and finite, got {est} and {true}")
         if not ((np.diff(est) > 0).all() and (np.diff(true) > 0).all()):
             raise Charm3rError(f"a height calibration must rise in both the estimates and the true heights (a "
-                             f"higher camera estimated higher), got estimates {est} at {true}")
+                               f"higher camera estimated higher), got estimates {est} at {true}")
         object.__setattr__(self, "estimated_m", tuple(map(float, est)))
         object.__setattr__(self, "true_m", tuple(map(float, true)))
 
+    def _segment(self, estimate_m: float) -> tuple[int, float]:
+        """The segment the estimate falls in (the end ones beyond the points) and its d(true)/d(estimate)."""
+        est, true = self.estimated_m, self.true_m
+        i = int(np.clip(np.searchsorted(est, estimate_m) - 1, 0, len(est) - 2))
+        return i, (true[i + 1] - true[i]) / (est[i + 1] - est[i])
+
     def slope(self, estimate_m: float) -> float:
         """d(true)/d(estimate) of the segment the estimate falls in."""
-        est, true = np.asarray(self.estimated_m), np.asarray(self.true_m)
-        i = int(np.clip(np.searchsorted(est, estimate_m) - 1, 0, len(est) - 2))
-        return float((true[i + 1] - true[i]) / (est[i + 1] - est[i]))
+        return float(self._segment(estimate_m)[1])
 
     def __call__(self, estimate_m: float) -> float:
-        est, true = np.asarray(self.estimated_m), np.asarray(self.true_m)
-        i = int(np.clip(np.searchsorted(est, estimate_m) - 1, 0, len(est) - 2))
-        return float(true[i] + self.slope(estimate_m) * (estimate_m - est[i]))
+        i, slope = self._segment(estimate_m)
+        return float(self.true_m[i] + slope * (estimate_m - self.estimated_m[i]))
 
     def apply(self, estimates: Sequence[HeightEstimate]) -> list[HeightEstimate]:
         """The estimates mapped back, with their standard errors scaled by the local slope; a
