@@ -244,6 +244,13 @@ def test_calibrate_height_then_predict_through_the_calibration(small_dataset, ch
         assert not r["fallback"] and c["height_m"] == pytest.approx(1.1 + 1.2 * (r["height_m"] - 1.0), abs=1e-12)
         assert c["height_se_m"] == pytest.approx(1.2 * r["height_se_m"])
     assert HeightCalibration.load(tmp_path / "hand.json")(1.5) == pytest.approx(1.7)
+    # the calibration made above, with this estimate's settings (class reading, min score 0): taken
+    assert main(args + ["--out", str(tmp_path / "made"), "--height-calibration", str(cal_file)]) == 0
+    # a calibration made with other settings than this estimate's: refused, the file and setting named
+    (tmp_path / "other.json").write_text(json.dumps({**doc, "prior": "box"}))
+    assert main(args + ["--out", str(tmp_path / "other"), "--height-calibration", str(tmp_path / "other.json")]) == 2
+    assert "other.json was made with prior 'box', and this estimate with 'class'" in capsys.readouterr().err
+    assert not (tmp_path / "other").exists()
     # a calibration file that is not one: the file named, nothing detected
     (tmp_path / "bad.json").write_text("[1, 2]")
     assert main(args + ["--out", str(tmp_path / "bad"), "--height-calibration", str(tmp_path / "bad.json")]) == 2

@@ -114,7 +114,8 @@ def _cmd_predict(args) -> int:
     if args.height_calibration:  # read before any work: a bad file is said at once
         from .engine.height import HeightCalibration
 
-        calibration = HeightCalibration.load(args.height_calibration)
+        calibration = HeightCalibration.load(args.height_calibration, expect={
+            "prior": args.height_prior, "min_score": args.height_min_score})
     samples = ImageFolder(args.images, args.calib, given if not auto else fallback, require_height=not auto)
     if args.onnx:
         from .engine.onnx import OnnxDetector

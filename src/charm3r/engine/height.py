@@ -200,14 +200,21 @@ class HeightCalibration:
         return {"estimated_m": list(self.estimated_m), "true_m": list(self.true_m)}
 
     @classmethod
-    def load(cls, path) -> "HeightCalibration":
+    def load(cls, path, *, expect: dict | None = None) -> "HeightCalibration":
         """From the JSON file :func:`calibrate_height_estimator`'s caller wrote (``to_dict`` plus any
-        other keys, which are kept for people and ignored here)."""
+        other keys, kept for people). ``expect``: settings the estimate to be mapped was made with
+        (e.g. ``{"prior": "class", "min_score": 0.3}``); where the file records one of them
+        differently, its points do not apply, and that is an error."""
         try:
             doc = json.loads(Path(path).read_text())
-            return cls(estimated_m=tuple(doc["estimated_m"]), true_m=tuple(doc["true_m"]))
+            cal = cls(estimated_m=tuple(doc["estimated_m"]), true_m=tuple(doc["true_m"]))
         except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise Charm3rError(f"{path}: not a height calibration ({type(e).__name__}: {e})") from None
+        for key, mine in (expect or {}).items():
+            if key in doc and doc[key] != mine:
+                raise Charm3rError(f"{path} was made with {key} {doc[key]!r}, and this estimate with {mine!r}: "
+                                   "make the calibration again with the same settings")
+        return cal
 
 
 def calibrate_height_estimator(model, folders: Sequence[Sequence[Sample]], *, prior: str = "class",
