@@ -213,7 +213,8 @@ def test_ablation_table_uses_the_papers_rows_and_order():
     from charm3r.study.report import ablation_md
 
     rows = [{"method": m, "seed": 0, "dh_inches": h, "ap3d_70": "1", "ap3d_50": "2", "mde_mean": "0.1"}
-            for m in ("charm3r", "sum", "source", "ground") for h in (-27, 0, 30)]
+            for m in ("charm3r", "sum", "charm3r_official", "source", "ground") for h in (-27, 0, 30)]
     md = ablation_md(rows).splitlines()
     assert [line.split("|")[1].strip() for line in md[2:]] == [
-        "regress only (Source)", "ground only", "sum instead of product", "CHARM3R (simple average)"]
+        "regress only (Source)", "ground only", "sum instead of product", "the authors' code's sum",
+        "CHARM3R (simple average)"]

@@ -11,7 +11,7 @@ from ..viz import new_figure, save_figure
 # paper Table 6 rows: our method name -> the row's label
 ABLATION_NAMES = {"source": "regress only (Source)", "ground": "ground only", "offline_merge": "offline merge",
                   "learned": "learned average", "no_relu": "no ReLU", "sum": "sum instead of product",
-                  "charm3r": "CHARM3R (simple average)"}
+                  "charm3r_official": "the authors' code's sum", "charm3r": "CHARM3R (simple average)"}
 ABLATION_ONLY = {"offline_merge", "learned", "no_relu", "sum"}
 
 
