@@ -171,7 +171,8 @@ def targets(res: Results) -> list[str]:
         others = {m for (m, hh) in res.by if hh == h and m != "oracle"}
         beaten = [m for m in sorted(others) for key in ("ap3d_70", "ap3d_50") if ap(m, h, key) > ap("oracle", h, key)]
         oracle = f"Oracle {ap('oracle', h, 'ap3d_70'):.2f} / {ap('oracle', h, 'ap3d_50'):.2f}"
-        above = ", ".join(sorted(set(beaten))) or f"none of {len(others)}"
+        above = ", ".join(f"{m} {ap(m, h, 'ap3d_70'):.2f} / {ap(m, h, 'ap3d_50'):.2f}"
+                          for m in sorted(set(beaten))) or f"none of {len(others)}"
         out.append(_row(target, f"{oracle}; above it: {above}", not beaten))
     return out
 
