@@ -49,10 +49,12 @@ def main() -> int:
     p.add_argument("--fallback-height", type=float, default=None, help="default the model's training height")
     p.add_argument("--out", required=True, help="a markdown file")
     args = p.parse_args()
-    calib_heights, heights = _heights(p, "--calib-heights", args.calib_heights), _heights(p, "--heights", args.heights)
+    # in rising order, as a calibration's points are (a higher dH is a higher camera)
+    calib_heights = sorted(set(_heights(p, "--calib-heights", args.calib_heights)))
+    heights = _heights(p, "--heights", args.heights)
     ckpt = load_checkpoint(args.model)
     model, cfg = model_from_checkpoint(args.model, loaded=ckpt)
-    fallback = args.fallback_height or cfg.data.base_height_m
+    fallback = cfg.data.base_height_m if args.fallback_height is None else args.fallback_height
     sizes = training_label_sizes(ckpt, cfg)
     kw = dict(input_wh=cfg.data.input_wh, topk=cfg.test.topk)
 
@@ -60,16 +62,15 @@ def main() -> int:
         samples = list(MultiHeightDataset(root, split="val", dh_inches=dh))
         return samples, ground_objects(model, samples, sizes_hwl=sizes, **kw)
 
-    pairs = {r: [] for r in READINGS}
+    estimated, true = {r: [] for r in READINGS}, []
     for dh in calib_heights:
         samples, objects = first_pass(args.calib_data, dh)
+        true.append(samples[0].cam_height_m)
         for r in READINGS:
-            pairs[r].append((fit_heights(objects, samples, prior=r, fallback_m=fallback)[0].height_m,
-                             samples[0].cam_height_m))
-        print(f"calibration at {dh:+d}: " + ", ".join(f"{r} {pairs[r][-1][0]:.4f} m" for r in READINGS),
+            estimated[r].append(fit_heights(objects, samples, prior=r, fallback_m=fallback)[0].height_m)
+        print(f"calibration at {dh:+d}: " + ", ".join(f"{r} {estimated[r][-1]:.4f} m" for r in READINGS),
               file=sys.stderr, flush=True)
-    cals = {r: HeightCalibration(estimated_m=tuple(e for e, _ in sorted(v, key=lambda t: t[1])),
-                                 true_m=tuple(t for _, t in sorted(v, key=lambda t: t[1]))) for r, v in pairs.items()}
+    cals = {r: HeightCalibration(estimated_m=tuple(estimated[r]), true_m=tuple(true)) for r in READINGS}
     head = ["dH (in)", "objects per image (median)"] + [
         f"{r}: {c}" for r in READINGS for c in ("all images", "fitted images", "fitted", "folder")]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
@@ -78,10 +79,10 @@ def main() -> int:
         H = samples[0].cam_height_m
         cells = [f"{dh:+d}", f"{np.median([len(o['class'][0]) for o in objects]):g}"]
         for r in READINGS:
-            image = fit_heights(objects, samples, pooled=False, prior=r, fallback_m=fallback)
+            image = cals[r].apply(fit_heights(objects, samples, pooled=False, prior=r, fallback_m=fallback))
             fitted = np.array([not e.fallback for e in image])
-            err = 100 * np.abs(np.array([cals[r](e.height_m) if not e.fallback else e.height_m for e in image]) - H)
-            folder = cals[r](fit_heights(objects, samples, prior=r, fallback_m=fallback)[0].height_m)
+            err = 100 * np.abs(np.array([e.height_m for e in image]) - H)
+            folder = cals[r].apply(fit_heights(objects, samples, prior=r, fallback_m=fallback))[0].height_m
             cells += [f"{np.median(err):.2f}", f"{np.median(err[fitted]):.2f}" if fitted.any() else "-",
                       f"{fitted.sum()} / {len(image)}", f"{100 * (folder - H):+.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
