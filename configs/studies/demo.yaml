@@ -5,5 +5,5 @@ methods: [source, charm3r]
 seeds: [0]
 test_heights: all
 set:
-  - optim.epochs=40
-  - optim.lr_steps=[30, 37]
+  - optim.epochs=30
+  - optim.lr_steps=[22, 27]
