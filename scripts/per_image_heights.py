@@ -24,9 +24,10 @@ import numpy as np
 
 from charm3r._io import atomic_write_text
 from charm3r.data import MultiHeightDataset
+from charm3r.errors import ConfigError
 from charm3r.engine import training_label_sizes
 from charm3r.engine.height import HeightCalibration, fit_heights, ground_objects
-from charm3r.geometry import PAPER_DH_INCHES
+from charm3r.synth import parse_heights
 from charm3r.train import load_checkpoint, model_from_checkpoint
 
 READINGS = ("class", "box", "predicted")
@@ -34,9 +35,9 @@ READINGS = ("class", "box", "predicted")
 
 def _heights(p, name: str, text: str) -> list[int]:
     try:
-        return [int(h) for h in text.split(",")]
-    except ValueError:
-        p.error(f"{name}: not a comma-separated list of inches: {text!r}")
+        return parse_heights(text)
+    except ConfigError as e:
+        p.error(f"{name}: {e}")
 
 
 def main() -> int:
@@ -45,7 +46,7 @@ def main() -> int:
     p.add_argument("--calib-data", required=True, help="frames at known heights for the calibrations (val split)")
     p.add_argument("--calib-heights", default="-27,-12,0,12,30", help="their heights, inches (default -27,-12,0,12,30)")
     p.add_argument("--data", required=True, help="the multi-height dataset judged (val split)")
-    p.add_argument("--heights", default=",".join(str(h) for h in PAPER_DH_INCHES), help="default the 11 of the paper")
+    p.add_argument("--heights", default="all", help="'all' (the paper's 11, default) or comma-separated inches")
     p.add_argument("--fallback-height", type=float, default=None, help="default the model's training height")
     p.add_argument("--out", required=True, help="a markdown file")
     args = p.parse_args()
