@@ -5,8 +5,9 @@
 
 Issue 16 asks for the height within 3 cm per image too. For each reading (``class``, ``box``,
 ``predicted``; :mod:`charm3r.engine.height`) the folder estimates on ``--calib-data`` val at
-``--calib-heights`` give a :class:`~charm3r.engine.height.HeightCalibration` (as ``charm3r
-calibrate-height`` makes, one first pass of the model per height for all readings); then on
+``--calib-heights`` give a :class:`~charm3r.engine.height.HeightCalibration`
+(:func:`~charm3r.engine.height.calibrate_height_estimators`, as ``charm3r calibrate-height`` makes
+them, with one pass of the model per height for all readings); then on
 ``--data`` val at every height each image is fitted alone and mapped back through its reading's
 calibration. An image with fewer confident objects than the level fit needs falls back to
 ``--fallback-height`` (not calibrated). Columns: the median |error| over all images (the issue's
@@ -26,7 +27,7 @@ from charm3r._io import atomic_write_text
 from charm3r.data import MultiHeightDataset
 from charm3r.errors import ConfigError
 from charm3r.engine import training_label_sizes
-from charm3r.engine.height import HeightCalibration, fit_heights, ground_objects
+from charm3r.engine.height import calibrate_height_estimators, fit_heights, ground_objects
 from charm3r.synth import parse_heights
 from charm3r.train import load_checkpoint, model_from_checkpoint
 
@@ -63,15 +64,11 @@ def main() -> int:
         samples = list(MultiHeightDataset(root, split="val", dh_inches=dh))
         return samples, ground_objects(model, samples, sizes_hwl=sizes, **kw)
 
-    estimated, true = {r: [] for r in READINGS}, []
-    for dh in calib_heights:
-        samples, objects = first_pass(args.calib_data, dh)
-        true.append(samples[0].cam_height_m)
-        for r in READINGS:
-            estimated[r].append(fit_heights(objects, samples, prior=r, fallback_m=fallback)[0].height_m)
-        print(f"calibration at {dh:+d}: " + ", ".join(f"{r} {estimated[r][-1]:.4f} m" for r in READINGS),
+    calib_folders = (list(MultiHeightDataset(args.calib_data, split="val", dh_inches=dh)) for dh in calib_heights)
+    cals = calibrate_height_estimators(model, calib_folders, priors=READINGS, sizes_hwl=sizes, **kw)
+    for i, dh in enumerate(calib_heights):
+        print(f"calibration at {dh:+d}: " + ", ".join(f"{r} {cals[r].estimated_m[i]:.4f} m" for r in READINGS),
               file=sys.stderr, flush=True)
-    cals = {r: HeightCalibration(estimated_m=tuple(estimated[r]), true_m=tuple(true)) for r in READINGS}
     head = ["dH (in)", "objects per image (median)"] + [
         f"{r}: {c}" for r in READINGS for c in ("all images", "fitted images", "fitted", "folder")]
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]

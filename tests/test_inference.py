@@ -208,7 +208,8 @@ def test_calibrate_height_then_predict_through_the_calibration(small_dataset, ch
     heights; ``predict --height-calibration`` maps its estimate back through them."""
     import json
 
-    from charm3r.engine.height import HeightCalibration, estimate_camera_heights
+    from charm3r.engine.height import (HeightCalibration, calibrate_height_estimator, calibrate_height_estimators,
+                                       estimate_camera_heights)
     from charm3r.geometry import BASE_HEIGHT_M
     from charm3r.train import model_from_checkpoint
 
@@ -228,6 +229,16 @@ def test_calibrate_height_then_predict_through_the_calibration(small_dataset, ch
     assert doc["true_m"] == pytest.approx([1.511 - 27 * 0.0254, 1.511 + 30 * 0.0254])
     assert doc["estimated_m"] == pytest.approx([e for e, _ in want], abs=1e-12)
     assert doc["frames"] == [2, 2] and "estimated" in capsys.readouterr().out
+    # several readings, one pass of the model per folder, folders in any order: each reading's
+    # points are those of the reading alone
+    folders = [list(MultiHeightDataset(root, split="val", dh_inches=dh)) for dh in (30, -27)]
+    kw = dict(min_score=0.0, sizes_hwl=doc_sizes(checkpoint, cfg), input_wh=cfg.data.input_wh, topk=cfg.test.topk)
+    cals = calibrate_height_estimators(model, folders, priors=("class", "segment"), **kw)
+    assert cals["class"].estimated_m == pytest.approx(doc["estimated_m"], abs=1e-12)
+    assert cals["segment"] == calibrate_height_estimator(model, folders, prior="segment", **kw)
+    assert cals["segment"].true_m == pytest.approx(doc["true_m"]) and cals["segment"] != cals["class"]
+    with pytest.raises(ValueError, match="priors"):
+        calibrate_height_estimators(model, folders, priors=("class", "roofs"), **kw)
 
     images, calibs = _predict_inputs(small_dataset, tmp_path)
     one = next(calibs.iterdir())

@@ -217,25 +217,38 @@ class HeightCalibration:
         return cal
 
 
-def calibrate_height_estimator(model, folders: Sequence[Sequence[Sample]], *, prior: str = "class",
-                               min_score: float = MIN_SCORE, sizes_hwl: dict | None = None,
-                               **predict_kw) -> HeightCalibration:
-    """The folder estimate of each folder of frames (one camera height each, known from its calibs),
-    against that height. Use frames the estimate will not be judged on (a training split)."""
-    est, true = [], []
+def calibrate_height_estimators(model, folders: Sequence[Sequence[Sample]], *, priors: Sequence[str] = ("class",),
+                                min_score: float = MIN_SCORE, sizes_hwl: dict | None = None,
+                                **predict_kw) -> dict[str, HeightCalibration]:
+    """Per reading in ``priors``, the folder estimate of each folder of frames (one camera height
+    each, known from its calibs) against that height, from one pass of the model per folder. Use
+    frames the estimate will not be judged on (a training split)."""
+    priors = tuple(priors)
+    if not priors or any(p not in PRIORS for p in priors):
+        raise ValueError(f"priors must be one or more of {PRIORS}, got {priors!r}")
+    est, true = {p: [] for p in priors}, []
     for samples in folders:
         samples = list(samples)
         heights = {round(s.cam_height_m, 6) for s in samples}
         if len(heights) != 1:
             raise Charm3rError(f"a calibration folder needs one camera height, got {sorted(heights)}")
-        e = estimate_camera_heights(model, samples, pooled=True, prior=prior, min_score=min_score,
-                                    fallback_m=samples[0].cam_height_m, sizes_hwl=sizes_hwl, **predict_kw)[0]
-        if e.fallback:
-            raise Charm3rError(f"no height estimate at {samples[0].cam_height_m:.3f} m to calibrate with: {e.reason}")
-        est.append(e.height_m)
-        true.append(samples[0].cam_height_m)
+        height_m = samples[0].cam_height_m
+        objects = ground_objects(model, samples, min_score=min_score, sizes_hwl=sizes_hwl, **predict_kw)
+        for p in priors:
+            e = fit_heights(objects, samples, pooled=True, prior=p, fallback_m=height_m)[0]
+            if e.fallback:
+                raise Charm3rError(f"no {p} height estimate at {height_m:.3f} m to calibrate with: {e.reason}")
+            est[p].append(e.height_m)
+        true.append(height_m)
     order = np.argsort(true)
-    return HeightCalibration(estimated_m=tuple(np.asarray(est)[order]), true_m=tuple(np.asarray(true)[order]))
+    return {p: HeightCalibration(estimated_m=tuple(np.asarray(est[p])[order]), true_m=tuple(np.asarray(true)[order]))
+            for p in priors}
+
+
+def calibrate_height_estimator(model, folders: Sequence[Sequence[Sample]], *, prior: str = "class",
+                               **kw) -> HeightCalibration:
+    """:func:`calibrate_height_estimators` for one reading."""
+    return calibrate_height_estimators(model, folders, priors=(prior,), **kw)[prior]
 
 
 def with_heights(samples: Sequence[Sample], heights_m) -> list[Sample]:
