@@ -237,7 +237,7 @@ def test_calibrate_height_then_predict_through_the_calibration(small_dataset, ch
     assert cals["class"].estimated_m == pytest.approx(doc["estimated_m"], abs=1e-12)
     assert cals["segment"] == calibrate_height_estimator(model, folders, prior="segment", **kw)
     assert cals["segment"].true_m == pytest.approx(doc["true_m"]) and cals["segment"] != cals["class"]
-    with pytest.raises(ValueError, match="priors"):
+    with pytest.raises(ValueError, match="one or more of .*'roofs'"):
         calibrate_height_estimators(model, folders, priors=("class", "roofs"), **kw)
 
     images, calibs = _predict_inputs(small_dataset, tmp_path)

@@ -97,6 +97,11 @@ def ground_objects(model, samples, *, min_score: float = MIN_SCORE, sizes_hwl: d
     return out
 
 
+def _check_priors(priors: tuple[str, ...]) -> None:
+    if not priors or any(p not in PRIORS for p in priors):
+        raise ValueError(f"prior must be one or more of {PRIORS}, got {', '.join(map(repr, priors)) or 'none'}")
+
+
 def _fit(prior: str, reading, fy: float, fallback_m: float, fit_horizon: bool) -> HeightEstimate:
     """The horizon fit (with ``fit_horizon``), else the level camera's, else the fallback (rows
     relative to ``cy``)."""
@@ -118,8 +123,7 @@ def fit_heights(objects: list[dict], samples: Sequence[Sample], *, pooled: bool 
     """One height estimate per sample from :func:`ground_objects`' arrays (the same one for all when
     ``pooled``); ``horizon_v`` is in each sample's own image rows. ``fit_horizon``: fit the horizon
     (hence the pitch) too, else take the level camera's."""
-    if prior not in PRIORS:
-        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+    _check_priors((prior,))
     if pooled:  # one camera: the first frame's focal length is every frame's
         cat = [np.concatenate(arrays) for arrays in zip(*(p[prior] for p in objects))]
         ests = [_fit(prior, cat, float(samples[0].camera.K[1, 1]), fallback_m, fit_horizon)] * len(objects) \
@@ -134,8 +138,7 @@ def estimate_camera_heights(model, samples: Sequence[Sample], *, pooled: bool = 
                             min_score: float = MIN_SCORE, fallback_m: float, fit_horizon: bool = False,
                             sizes_hwl: dict | None = None, **predict_kw) -> list[HeightEstimate]:
     """:func:`ground_objects` then :func:`fit_heights`: one height estimate per sample."""
-    if prior not in PRIORS:
-        raise ValueError(f"prior must be one of {PRIORS}, got {prior!r}")
+    _check_priors((prior,))
     samples = list(samples)
     return fit_heights(ground_objects(model, samples, min_score=min_score, sizes_hwl=sizes_hwl, **predict_kw),
                        samples, pooled=pooled, prior=prior, fallback_m=fallback_m, fit_horizon=fit_horizon)
@@ -224,8 +227,7 @@ def calibrate_height_estimators(model, folders: Sequence[Sequence[Sample]], *, p
     each, known from its calibs) against that height, from one pass of the model per folder. Use
     frames the estimate will not be judged on (a training split)."""
     priors = tuple(priors)
-    if not priors or any(p not in PRIORS for p in priors):
-        raise ValueError(f"priors must be one or more of {PRIORS}, got {priors!r}")
+    _check_priors(priors)
     est, true = {p: [] for p in priors}, []
     for samples in folders:
         samples = list(samples)
