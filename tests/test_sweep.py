@@ -69,8 +69,9 @@ def test_a_part_renders_only_the_training_heights_it_trains_at(tmp_path):
     # a first part (Source) need not wait for the Oracle's frames; a later part grows the folder
     data = tmp_path / "d"
     study_file = tmp_path / "s.yaml"
-    study_file.write_text(f"data: {data}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\nmethods: [source, oracle, augment]\n"
-                          "test_heights: all\ngenerate:\n  train_heights: [-27, 0, 30]\n  seed: 1\n")
+    study_file.write_text(f"data: {data}\nconfig: {REPO / 'configs' / 'cpu.yaml'}\n"
+                          "methods: [source, oracle, augment, unidrive_pp]\ntest_heights: all\n"
+                          "generate:\n  train_heights: [-27, 0, 30]\n  seed: 1\n")
     study = Study.load(study_file)
     every = plan(study, heights=[-27, 0, 30])
 
@@ -79,6 +80,7 @@ def test_a_part_renders_only_the_training_heights_it_trains_at(tmp_path):
 
     assert heights(["source"]) == (0,) and heights(["oracle"]) == (-27, 30) and heights(None) == (-27, 0, 30)
     assert heights(["augment"]) == (-27, 0)  # trained at the heights of the study's data it is given
+    assert heights(["source", "unidrive_pp"]) == (-27, 0, 30)  # UniDrive++ tunes its distance at -27 and +30
     data.mkdir()
     (data / "generate.json").write_text('{"train_heights": [0, 30]}')  # a folder is grown, never shrunk
     assert heights(["source"]) == (0, 30)

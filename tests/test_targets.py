@@ -41,6 +41,23 @@ def test_heatmap_at_the_projected_3d_centre():
     assert build_targets([off], K, (192, 448))["mask"].sum() == 0
 
 
+def test_off_map_clip_keeps_what_drop_drops():
+    """``off_map: clip`` (the cpu-era behaviour) keeps an off-map centre at the edge cell, truncated
+    toward 0: u = 353.9 * -12 / 6 + 224 = -483.8 px -> cell -120.95 -> 0; v = 353.9 * 0.761 / 6 + 80
+    = 124.886 px -> cell 31.22 -> 31. A box of no area is kept as well."""
+    off = obj(box=(0.0, 90.0, 30.0, 140.0))
+    off.location = np.array([-12.0, 1.511, 6.0])
+    t = build_targets([off], K, (192, 448), TargetConfig(off_map="clip"))
+    assert t["mask"].sum() == 1 and t["index"][0] == 31 * 112 + 0 and t["heatmap"][0, 31, 0] == 1.0
+    np.testing.assert_allclose(t["offset2d"][0], [15 / 4 - 0, 115 / 4 - 31], rtol=1e-6)
+    flat = obj(box=(100.0, 90.0, 100.0, 140.0))  # no width
+    cfg2d = dict(heatmap_centre="2d", filter_on="augmented")
+    assert build_targets([flat], K, (192, 448), TargetConfig(**cfg2d))["mask"].sum() == 0
+    assert build_targets([flat], K, (192, 448), TargetConfig(off_map="clip", **cfg2d))["mask"].sum() == 1
+    with pytest.raises(ValueError, match="off_map"):
+        TargetConfig(off_map="keep")
+
+
 def test_an_object_shrunk_by_a_crop_stays_a_positive():
     """GUP filters the original labels: a 30 px car zoomed out to 18 px is still a target."""
     from charm3r.data import Calibration, Sample

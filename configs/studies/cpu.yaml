@@ -9,6 +9,14 @@ test_heights: all
 set:
   - optim.epochs=35
   - optim.lr_steps=[28, 32]
+  # the training of 14 December (commit c84507b), which made docs/results/{cpu,ablation-cpu,seeds-cpu}:
+  # issue 12's six changes set back (README "Results: the cpu.yaml study")
+  - loss.htl_rule=inverted
+  - train.rois=gt
+  - targets.filter_on=augmented
+  - targets.heatmap_centre=2d
+  - targets.off_map=clip
+  - model.alpha_init=zero
 generate:
   preset: cpu
   train_scenes: 320

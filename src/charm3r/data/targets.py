@@ -5,8 +5,8 @@ truncation <= 0.5, occlusion <= 2, depth >= 2 m, at most 50 per image. GUP appli
 the **original** labels, before augmentation (``filter_on: original``, the default): an object
 that a crop shrinks below 25 px stays a positive. The caller filters first
 (:func:`keep_for_training`) and :func:`build_targets` then drops only what the warp put out of
-view. The heatmap peaks at the projected 3D centre (``heatmap_centre: 3d``, the authors' CARLA
-configs' ``use_3d_center``) or at the 2D box centre.
+view (``off_map: drop``). The heatmap peaks at the projected 3D centre (``heatmap_centre: 3d``,
+the authors' CARLA configs' ``use_3d_center``) or at the 2D box centre.
 """
 
 from __future__ import annotations
@@ -24,12 +24,16 @@ TARGET_CLASSES = DETECTION_CLASSES
 
 FILTER_ON = ("original", "augmented")
 HEATMAP_CENTRES = ("3d", "2d")
+OFF_MAP = ("drop", "clip")
 
 
 @dataclass(frozen=True)
 class TargetConfig:
     """``filter_on``: apply the label rules to the original labels (GUP) or to the augmented ones
-    (this toolkit's earlier behaviour, for the ablation); ``heatmap_centre``: ``3d`` or ``2d``."""
+    (this toolkit's earlier behaviour, for the ablation); ``heatmap_centre``: ``3d`` or ``2d``;
+    ``off_map``: an object whose 2D box has no area or whose heatmap centre lies outside the map is
+    dropped (``drop``), or kept with its centre clipped to the map's edge cell (``clip``: this
+    toolkit's behaviour before issue 12, which the cpu-era study files set back)."""
 
     stride: int = 4
     max_objects: int = 50
@@ -39,12 +43,15 @@ class TargetConfig:
     min_depth_m: float = 2.0
     filter_on: str = "original"
     heatmap_centre: str = "3d"
+    off_map: str = "drop"
 
     def __post_init__(self):
         if self.filter_on not in FILTER_ON:
             raise ValueError(f"filter_on must be one of {FILTER_ON}, got {self.filter_on!r}")
         if self.heatmap_centre not in HEATMAP_CENTRES:
             raise ValueError(f"heatmap_centre must be one of {HEATMAP_CENTRES}, got {self.heatmap_centre!r}")
+        if self.off_map not in OFF_MAP:
+            raise ValueError(f"off_map must be one of {OFF_MAP}, got {self.off_map!r}")
 
 
 def gaussian_radius(h: float, w: float, min_overlap: float = 0.7) -> float:
@@ -85,7 +92,8 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
 
     ``filtered``: the objects already passed :func:`keep_for_training` (on the original labels);
     otherwise the rules are applied here, to ``objects`` as given. Either way an object is dropped
-    when its 2D box has no area in the image or its heatmap centre lies outside the map.
+    when its 2D box has no area in the image or its heatmap centre lies outside the map, unless
+    ``cfg.off_map`` is ``clip``: its centre then goes to the nearest edge cell (truncated toward 0).
 
     Per object: ``box2d`` (px), ``cls``, ``index`` (flat stride-``s`` cell of the heatmap centre),
     ``offset2d`` (2D box centre minus that cell, in cells), ``size2d`` (w, h px), ``offset3d``
@@ -113,9 +121,12 @@ def build_targets(objects: list[Object3D], K: np.ndarray, image_hw, cfg: TargetC
         c2d = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
         c3d = project_points(box3d_center(o.location, o.dims_hwl), K)
         centre = (c3d if cfg.heatmap_centre == "3d" else c2d) / cfg.stride
-        if bw <= 0 or bh <= 0 or not (0 <= centre[0] < w and 0 <= centre[1] < h):
+        if cfg.off_map == "clip":  # before issue 12: truncation toward 0, then the map's edge
+            ci = np.clip(centre.astype(np.int64), [0, 0], [w - 1, h - 1])
+        elif bw <= 0 or bh <= 0 or not (0 <= centre[0] < w and 0 <= centre[1] < h):
             continue  # cropped out of view, or its peak would fall off the map
-        ci = np.clip(np.floor(centre).astype(np.int64), [0, 0], [w - 1, h - 1])
+        else:
+            ci = np.floor(centre).astype(np.int64)
         ci_cls = TARGET_CLASSES.index(o.cls)
         r = max(0, int(gaussian_radius(bh / cfg.stride, bw / cfg.stride)))
         draw_gaussian(t["heatmap"][ci_cls], int(ci[0]), int(ci[1]), r)

@@ -182,13 +182,16 @@ class Model:
 def part_generate_config(study: Study, models: list[Model]):
     """The ``generate`` settings a part of the study renders: its training heights only those that
     ``models`` train at, with the heights already in the folder (``generate`` grows a folder by
-    heights, never shrinks it), so that a first part need not wait for the Oracle's frames."""
+    heights, never shrinks it), so that a first part need not wait for the Oracle's frames. A part
+    with UniDrive++ renders every training height of the study: it tunes its distance on them."""
     import dataclasses
 
     cfg = study.generate_config()
     recipe = Path(study.data) / "generate.json"
     have = set(json.loads(recipe.read_text()).get("train_heights", ())) if recipe.is_file() else set()
     need = {h for m in models for h in m.train_heights} & set(cfg.train_heights)
+    if any(WARPED.get(m.method) == "tuned" for m in models):
+        need |= set(cfg.train_heights)
     return dataclasses.replace(cfg, train_heights=tuple(sorted(need | have)))
 
 
