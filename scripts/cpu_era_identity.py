@@ -69,7 +69,8 @@ def start(checkout: Path, cfg: dict, out: Path) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(checkout / "src")}
     cmd = [sys.executable, "-c", "import sys; from charm3r.cli import main; sys.argv[0] = 'charm3r'; main()",
            "train", str(out / "config.yaml"), "--out", str(out / "run"), *RUN]
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=open(out / "stderr.txt", "w"))
+    with open(out / "stderr.txt", "w") as err:  # the child keeps its own handle
+        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
 
 
 def finish(proc: subprocess.Popen, out: Path) -> tuple[list[dict], dict]:

@@ -113,6 +113,6 @@ def test_roi_rays_u_does_not_read_the_image_row(rays):
     moved = K.clone()
     moved[:, 1, 2] += 20.0
     a, b = head(feat, BOXES, K, onehot), head(feat, BOXES, moved, onehot)
-    diff = max(float((a[k] - b[k]).abs().max()) for k in a)
+    diff = max(float((a[k] - b[k]).detach().abs().max()) for k in a)
     assert (diff == 0.0) if rays == "u" else (diff > 1e-3)
     assert head.trunk[0].in_channels == 8 + len(rays) + 3
