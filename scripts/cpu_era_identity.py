@@ -49,11 +49,15 @@ print(json.dumps(out))
 """ % SHORT
 
 
+def _env(checkout: Path) -> dict:
+    """The environment in which ``checkout``'s code is the one imported."""
+    return {**os.environ, "PYTHONPATH": str(checkout / "src")}
+
+
 def configs(checkout: Path) -> dict:
     """Each trained model's config, as ``checkout``'s code builds it from its own study files."""
-    env = {**os.environ, "PYTHONPATH": str(checkout / "src")}
     done = subprocess.run([sys.executable, "-c", DUMP, *(str(checkout / s) for s in STUDIES)], cwd=ROOT,
-                          env=env, capture_output=True, text=True)
+                          env=_env(checkout), capture_output=True, text=True)
     if done.returncode:
         sys.exit(f"{checkout}: could not read its study files:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -66,11 +70,10 @@ def start(checkout: Path, cfg: dict, out: Path) -> subprocess.Popen:
 
     out.mkdir(parents=True)
     (out / "config.yaml").write_text(yaml.safe_dump(cfg))
-    env = {**os.environ, "PYTHONPATH": str(checkout / "src")}
     cmd = [sys.executable, "-c", "import sys; from charm3r.cli import main; sys.argv[0] = 'charm3r'; main()",
            "train", str(out / "config.yaml"), "--out", str(out / "run"), *RUN]
     with open(out / "stderr.txt", "w") as err:  # the child keeps its own handle
-        return subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        return subprocess.Popen(cmd, cwd=ROOT, env=_env(checkout), stdout=subprocess.DEVNULL, stderr=err)
 
 
 def finish(proc: subprocess.Popen, out: Path) -> tuple[list[dict], dict]:

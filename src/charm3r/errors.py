@@ -39,6 +39,12 @@ class NonFiniteError(Charm3rError):
     non-finite weights."""
 
 
+def check_choice(name: str, value, choices) -> None:
+    """A :class:`ConfigError` unless ``value`` is one of ``choices``. For configs' ``__post_init__``."""
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {tuple(choices)}, got {value!r}")
+
+
 def check_number(name: str, value, *, gt=None, ge=None, le=None) -> None:
     """A :class:`ConfigError` unless ``value`` is finite (where not None) and within the bounds:
     ``> gt``, ``>= ge``, ``<= le``. For configs' ``__post_init__``."""

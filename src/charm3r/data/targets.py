@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import check_choice
 from ..geometry import box3d_center, heading_bin, project_points
 from .kitti import DETECTION_CLASSES, Object3D
 
@@ -46,12 +47,9 @@ class TargetConfig:
     off_map: str = "drop"
 
     def __post_init__(self):
-        if self.filter_on not in FILTER_ON:
-            raise ValueError(f"filter_on must be one of {FILTER_ON}, got {self.filter_on!r}")
-        if self.heatmap_centre not in HEATMAP_CENTRES:
-            raise ValueError(f"heatmap_centre must be one of {HEATMAP_CENTRES}, got {self.heatmap_centre!r}")
-        if self.off_map not in OFF_MAP:
-            raise ValueError(f"off_map must be one of {OFF_MAP}, got {self.off_map!r}")
+        check_choice("filter_on", self.filter_on, FILTER_ON)
+        check_choice("heatmap_centre", self.heatmap_centre, HEATMAP_CENTRES)
+        check_choice("off_map", self.off_map, OFF_MAP)
 
 
 def gaussian_radius(h: float, w: float, min_overlap: float = 0.7) -> float:

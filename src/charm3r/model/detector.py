@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from ..data.kitti import DETECTION_CLASSES
-from ..errors import GeometryError, NonFiniteError
+from ..errors import GeometryError, NonFiniteError, check_choice
 from ..geometry import plucker_rays
 from .backbone import StrideFourNeck, build_backbone
 from .decode import decode_heading, decode_peaks, predicted_rois
@@ -88,16 +88,11 @@ class DetectorConfig:
     roi_rays: str = "uv"
 
     def __post_init__(self):
-        if self.roi_rays not in ("uv", "u"):
-            raise ValueError(f"roi_rays must be uv or u, got {self.roi_rays!r}")
-        if self.alpha_grad not in ("depth", "bottom"):
-            raise ValueError(f"alpha_grad must be depth or bottom, got {self.alpha_grad!r}")
-        if self.alpha_init not in ("labels", "zero"):
-            raise ValueError(f"alpha_init must be labels or zero, got {self.alpha_init!r}")
-        if self.depth_mode not in DEPTH_MODES:
-            raise ValueError(f"depth_mode must be one of {DEPTH_MODES}, got {self.depth_mode!r}")
-        if self.alpha_mode not in ALPHA_MODES:
-            raise ValueError(f"alpha_mode must be one of {ALPHA_MODES}, got {self.alpha_mode!r}")
+        check_choice("roi_rays", self.roi_rays, ("uv", "u"))
+        check_choice("alpha_grad", self.alpha_grad, ("depth", "bottom"))
+        check_choice("alpha_init", self.alpha_init, ("labels", "zero"))
+        check_choice("depth_mode", self.depth_mode, DEPTH_MODES)
+        check_choice("alpha_mode", self.alpha_mode, ALPHA_MODES)
 
 
 @dataclass

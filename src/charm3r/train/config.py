@@ -18,7 +18,7 @@ import yaml
 from .._config import build_dataclass
 from ..data.augment import AugmentConfig
 from ..data.targets import TargetConfig
-from ..errors import ConfigError, check_number
+from ..errors import ConfigError, check_choice, check_number
 from ..geometry import BASE_HEIGHT_M
 from ..model import DetectorConfig
 
@@ -94,8 +94,7 @@ class LossConfig:
     def __post_init__(self):
         if self.htl_window < 3:
             raise ValueError("htl_window must be >= 3")
-        if self.htl_rule not in ("gup", "inverted"):
-            raise ValueError(f"htl_rule must be gup or inverted, got {self.htl_rule!r}")
+        check_choice("htl_rule", self.htl_rule, ("gup", "inverted"))
         check_number("branch_weight", self.branch_weight, ge=0)
         check_number("bottom_weight", self.bottom_weight, ge=0)
 
@@ -119,8 +118,7 @@ class RunConfig:
     snapshot_every_steps: int = 0
 
     def __post_init__(self):
-        if self.rois not in ("predicted", "gt"):
-            raise ValueError(f"rois must be predicted or gt, got {self.rois!r}")
+        check_choice("rois", self.rois, ("predicted", "gt"))
         check_number("workers", self.workers, ge=0)
         check_number("log_every_steps", self.log_every_steps, ge=1)
         check_number("checkpoint_every_steps", self.checkpoint_every_steps, ge=0)
