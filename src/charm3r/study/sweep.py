@@ -319,6 +319,80 @@ def _add_time(out: Path, name: str, key: str, seconds: float) -> None:
     atomic_write_json(path, dict(sorted(doc.items())))
 
 
+def _render_part(study: Study, only, seeds, progress: bool) -> None:
+    """Render (or finish rendering) the study's data folder for the part that ``only`` and ``seeds`` pick."""
+    from ..synth import generate
+
+    log.info("dataset %s (rendered if missing; resumable)", study.data)
+    # the part's models as they will be once the folder holds every validation height
+    gen = study.generate_config()
+    part = select(plan(study, heights=sorted(gen.val_heights) if study.test_heights == "all"
+                       else list(study.test_heights)), only, seeds, source=study.source)
+    generate(study.data, part_generate_config(study, part), workers=max(1, min(2, os.cpu_count() or 1)),
+             progress=progress)
+
+
+def _ready_model(m: Model, study: Study, out: Path, trained: Path, h_src, *, step: str, device: str,
+                 progress: bool):
+    """Train ``m`` if its checkpoint is missing (or check that a finished one still matches the study),
+    or build its warp or merge partner; returns ``(warp, merge, loaded)`` for its tests."""
+    import time
+
+    from .. import train as train_pkg
+
+    run = trained / m.trained
+    ckpt = run / "model.pt"
+    if m.merge is not None:
+        return None, trained / m.merge / "model.pt", None
+    if m.base is not None:
+        from .unidrive import UNIDRIVE_DISTANCE_M, UniDriveWarp
+
+        d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
+            ckpt, study, trained / m.name, device=device)
+        return UniDriveWarp(h_src, d), None, None
+    cfg = train_pkg.load_config(study.config, list(m.overrides))
+    if not ckpt.is_file():
+        log.info("[%s] training %s on heights %s", step, m.name, list(m.train_heights))
+        t0 = time.perf_counter()
+        try:
+            train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
+        finally:  # a killed training's time counts too: its resume goes on from there
+            _add_time(out, m.name, "train_s", time.perf_counter() - t0)
+        return None, None, None
+    # a finished model is reused only if the study still asks for the same training
+    from ..train.loop import config_differences, load_checkpoint
+
+    loaded = load_checkpoint(ckpt)
+    diff = config_differences(loaded["config"], cfg, source=str(ckpt))
+    if diff:
+        raise ConfigError(f"{ckpt} was trained with other settings than {study.source} now gives "
+                          f"({', '.join(diff)}); delete that model folder or choose another --out")
+    return None, None, loaded
+
+
+def _test_model(m: Model, study: Study, out: Path, trained: Path, prepared, *, device: str,
+                progress: bool) -> None:
+    """Test ``m`` at each of its heights that has no metrics yet (its checkpoints read once)."""
+    import time
+
+    from .. import train as train_pkg
+    from . import testing
+
+    warp, merge, loaded = prepared
+    ckpt = trained / m.trained / "model.pt"
+    todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
+    if not todo:
+        return
+    model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device), loaded=loaded)
+    other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
+    for h in todo:
+        t0 = time.perf_counter()
+        testing.evaluate_checkpoint(ckpt, study.data, h, out / "tests" / m.name / f"height{h}", device=device,
+                                    progress=progress, warp=warp, merge_with=other, analysis=True,
+                                    model=model, cfg=cfg)
+        _add_time(out, m.name, "test_s", time.perf_counter() - t0)
+
+
 def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto", progress: bool = True,
               only=None, seeds=None) -> Path:
     """Train what is missing, test what is missing, write the report; returns the run folder.
@@ -328,23 +402,10 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
     ``only`` (method names) and ``seeds`` run a part of the study (:func:`select`); the report then
     covers the models whose tests are all done, of this part or earlier ones.
     """
-    import time
-
-    from .. import train as train_pkg
-    from . import testing
-
     study = Study.load(study_path)
     out = Path(out_dir) if out_dir else Path("runs") / Path(study_path).stem
     if study.generate is not None:
-        from ..synth import generate
-
-        log.info("dataset %s (rendered if missing; resumable)", study.data)
-        # the part's models as they will be once the folder holds every validation height
-        gen = study.generate_config()
-        part = select(plan(study, heights=sorted(gen.val_heights) if study.test_heights == "all"
-                           else list(study.test_heights)), only, seeds, source=study.source)
-        generate(study.data, part_generate_config(study, part), workers=max(1, min(2, os.cpu_count() or 1)),
-                 progress=progress)
+        _render_part(study, only, seeds, progress)
     every = plan(study)
     models = select(every, only, seeds, source=study.source)
     out.mkdir(parents=True, exist_ok=True)
@@ -355,47 +416,11 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
     # machine while its metrics came back from git) unless a model still to test reads its weights
     wanted = {n for m in models if not tested(out, m) for n in (m.trained, m.merge) if n}
     for i, m in enumerate(models, 1):
-        run = trained / m.trained
-        ckpt = run / "model.pt"
-        warp, merge, loaded = None, None, None
-        if not ckpt.is_file() and m.name not in wanted and tested(out, m):
+        if not (trained / m.trained / "model.pt").is_file() and m.name not in wanted and tested(out, m):
             continue
-        if m.merge is not None:
-            merge = trained / m.merge / "model.pt"
-        elif m.base is not None:
-            from .unidrive import UNIDRIVE_DISTANCE_M, UniDriveWarp
-
-            d = UNIDRIVE_DISTANCE_M if WARPED[m.method] == "fixed" else tune_unidrive_distance(
-                ckpt, study, trained / m.name, device=device)
-            warp = UniDriveWarp(h_src, d)
-        elif not ckpt.is_file():
-            log.info("[%d/%d] training %s on heights %s", i, len(models), m.name, list(m.train_heights))
-            cfg = train_pkg.load_config(study.config, list(m.overrides))
-            t0 = time.perf_counter()
-            try:
-                train_pkg.train(cfg, run, resume=(run / "last.pt").exists(), device=device, progress=progress)
-            finally:  # a killed training's time counts too: its resume goes on from there
-                _add_time(out, m.name, "train_s", time.perf_counter() - t0)
-        else:  # a finished model is reused only if the study still asks for the same training
-            from ..train.loop import config_differences, load_checkpoint
-
-            loaded = load_checkpoint(ckpt)
-            diff = config_differences(loaded["config"],
-                                      train_pkg.load_config(study.config, list(m.overrides)), source=str(ckpt))
-            if diff:
-                raise ConfigError(f"{ckpt} was trained with other settings than {study.source} now gives "
-                                  f"({', '.join(diff)}); delete that model folder or choose another --out")
-        todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
-        if not todo:
-            continue
-        model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device), loaded=loaded)
-        other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
-        for h in todo:  # the checkpoints are read once per model, not once per height
-            t0 = time.perf_counter()
-            testing.evaluate_checkpoint(ckpt, study.data, h, out / "tests" / m.name / f"height{h}", device=device,
-                                        progress=progress, warp=warp, merge_with=other, analysis=True,
-                                        model=model, cfg=cfg)
-            _add_time(out, m.name, "test_s", time.perf_counter() - t0)
+        prepared = _ready_model(m, study, out, trained, h_src, step=f"{i}/{len(models)}", device=device,
+                                progress=progress)
+        _test_model(m, study, out, trained, prepared, device=device, progress=progress)
     done = [m for m in every if tested(out, m)]
     if len(done) < len(every):
         log.info("report on %d of the study's %d models (%s not yet tested)", len(done), len(every),
