@@ -35,8 +35,8 @@ def test_the_function_length_check_sees_a_long_function(tmp_path):
 
 def test_src_has_at_least_15_doctests():
     finder = doctest.DocTestFinder()
-    examples = 0
+    found = 0
     for info in pkgutil.walk_packages([str(SRC)], prefix="charm3r."):
         module = importlib.import_module(info.name)
-        examples += sum(1 for t in finder.find(module) if t.examples and t.filename == module.__file__)
-    assert examples >= 15, f"{examples} doctests in src/"
+        found += sum(1 for t in finder.find(module) if t.examples and t.filename == module.__file__)
+    assert found >= 15, f"{found} doctests in src/"
