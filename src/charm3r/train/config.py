@@ -92,8 +92,7 @@ class LossConfig:
     bottom_weight: float = 0.0
 
     def __post_init__(self):
-        if self.htl_window < 3:
-            raise ValueError("htl_window must be >= 3")
+        check_number("htl_window", self.htl_window, ge=3)
         check_choice("htl_rule", self.htl_rule, ("gup", "inverted"))
         check_number("branch_weight", self.branch_weight, ge=0)
         check_number("bottom_weight", self.bottom_weight, ge=0)
