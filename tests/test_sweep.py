@@ -220,3 +220,22 @@ def test_ablation_table_uses_the_papers_rows_and_order():
     assert [line.split("|")[1].strip() for line in md[2:]] == [
         "regress only (Source)", "ground only", "sum instead of product", "the authors' code's sum",
         "CHARM3R (simple average)"]
+
+
+def test_cpu_era_studies_share_one_frozen_training():
+    """The three cpu-era study files train as commit c84507b did (configs/cpu-era.yaml: issue 12's six
+    changes set back, 35 epochs), and a model that two of them name has one config in both, which
+    ``--models runs/cpu-era/models`` relies on (the sweep refuses a reused model whose config differs)."""
+    seen: dict[str, dict] = {}
+    for name in ("cpu", "ablation-cpu", "seeds-cpu"):
+        study = Study.load(REPO / "configs" / "studies" / f"{name}.yaml")
+        for m in plan(study, heights=[-27, 0, 30]):
+            if m.base is not None:  # a test-time method: no training of its own
+                continue
+            cfg = train_pkg.load_config(study.config, list(m.overrides))
+            assert (cfg.loss.htl_rule, cfg.train.rois, cfg.targets.filter_on, cfg.targets.heatmap_centre,
+                    cfg.targets.off_map, cfg.model.alpha_init) == ("inverted", "gt", "augmented", "2d", "clip",
+                                                                   "zero"), (name, m.name)
+            assert (cfg.optim.epochs, tuple(cfg.optim.lr_steps), cfg.data.root) == (35, (28, 32), "data/cpu")
+            assert seen.setdefault(m.name, cfg.to_dict()) == cfg.to_dict(), (name, m.name)
+    assert {"source-s0", "charm3r-s0", "ground-s0", "learned-s0", "source-s1", "deviant-s0"} <= set(seen)

@@ -2,21 +2,10 @@
 # the README). Training heights -27 and +30 exist for the Oracle and Augmentation rows and for
 # UniDrive++'s calibration of D (on training frames only).
 data: data/cpu
-config: ../cpu.yaml
+config: ../cpu-era.yaml  # 35 epochs, issue 12's six changes set back
 methods: [source, charm3r, ground, oracle, charm3r_aux, plucker, augment, unidrive, unidrive_pp, deviant, deviant_charm3r]
 seeds: [0]
 test_heights: all
-set:
-  - optim.epochs=35
-  - optim.lr_steps=[28, 32]
-  # the training of 14 December (commit c84507b), which made docs/results/{cpu,ablation-cpu,seeds-cpu}:
-  # issue 12's six changes set back (README "Results: the cpu.yaml study")
-  - loss.htl_rule=inverted
-  - train.rois=gt
-  - targets.filter_on=augmented
-  - targets.heatmap_centre=2d
-  - targets.off_map=clip
-  - model.alpha_init=zero
 generate:
   preset: cpu
   train_scenes: 320
