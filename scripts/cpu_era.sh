@@ -38,10 +38,13 @@ sweep() {  # sweep STUDY --only ... : one part of one study file, its metrics sa
 
 part() {
   case $1 in
-    # the seed-0 models that the ablations and the second seed reuse, trained and used in one part
+    # the seed-0 models that the ablations and the second seed reuse, trained and tested by them in
+    # one part (a new machine then needs them no more); then the part's own trainings, one by one
     1) sweep cpu --only source,unidrive,unidrive_pp,charm3r,ground
-       sweep ablation-cpu
-       sweep seeds-cpu ;;
+       sweep ablation-cpu --only source,ground,offline_merge,charm3r
+       sweep seeds-cpu --seeds 0
+       for m in learned no_relu sum charm3r_official; do sweep ablation-cpu --only $m; done
+       for m in source charm3r; do sweep seeds-cpu --seeds 1 --only $m; done ;;
     2) sweep cpu --only oracle,charm3r_aux,plucker,augment ;;
     3) sweep cpu --only deviant,deviant_charm3r ;;
     *) echo "no part $1 (1-3)" >&2; exit 2 ;;
