@@ -14,6 +14,16 @@ BIN=.venv/bin
 DOCS=docs/results/cpu-era
 STUDIES=(cpu ablation-cpu seeds-cpu)
 
+# The cpu-era tables were trained with train.amp's bfloat16 backbone and neck, on a CPU whose oneDNN
+# has bfloat16 kernels (AVX512-BF16 or AMX). Elsewhere training runs in float32 and cannot give them
+# byte for byte (README "Results: the cpu.yaml study": an AVX2 machine's Source differs by 8 AP).
+if ! $BIN/python -c "import sys, torch; from charm3r.train.loop import autocast_dtype
+sys.exit(autocast_dtype(torch.device('cpu')) != torch.bfloat16)"; then
+  echo "cpu_era.sh: this CPU has no oneDNN bfloat16 kernels (AVX512-BF16 or AMX), so training runs in float32," \
+       "not in the bfloat16 that made docs/results/{cpu,ablation-cpu,seeds-cpu}; no rebuild here" >&2
+  exit 3
+fi
+
 run_of() { [ $1 = cpu ] && echo runs/cpu-era || echo runs/$1-era; }
 
 # copy_metrics FROM TO: each tested model's metrics.json, FROM/tests/ to TO/tests/, where TO lacks it

@@ -140,7 +140,17 @@ def test_ses_backbone_projects_over_scales(name):
     for f, o, c, r in zip(per_scale, out, bb.feature_info.channels(), bb.feature_info.reduction()):
         assert o.shape == (2, c, 64 // r, 96 // r)
         torch.testing.assert_close(o, f.amax(1))
-    # sample independence: the batch is folded with the scales, yet image 1 does not change image 0
-    torch.testing.assert_close(bb.eval()(x[:1])[2], bb(x)[2][:1])
+    # sample independence: the batch is folded with the scales, yet image 1 does not change image 0,
+    # bit for bit at one batch size. A batch of one may run other kernels (it does on an AVX2 CPU),
+    # equal only to float32 rounding; dla34's untrained features reach 1e6, so the bound is 1e-4 of
+    # each map's largest value (measured: 6e-6 at most; an image leaking into another moves it by ~1)
+    bb.eval()
+    other = x.clone()
+    other[1] = torch.randn(3, 64, 96)
+    with torch.no_grad():
+        both, changed, alone = bb(x), bb(other), bb(x[:1])
+    for f, g, one in zip(both, changed, alone):
+        assert torch.equal(f[:1], g[:1])
+        torch.testing.assert_close(one, f[:1], rtol=0, atol=1e-4 * f.abs().max().item())
     with pytest.raises(ConfigError, match="unknown backbone"):
         build_backbone("nonsense_ses")

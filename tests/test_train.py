@@ -204,8 +204,9 @@ def test_two_process_gloo_torchrun_keeps_ranks_identical(small_dataset, tmp_path
     assert final["roi.out.weight"].abs().sum() > 0  # the zero-initialised output layer moved
 
 
-def test_train_command(small_dataset, tmp_path, capsys):
+def test_train_command(small_dataset, tmp_path, capsys, caplog):
     from charm3r.cli import main
+    from charm3r.train import load_checkpoint
 
     root, _ = small_dataset
     cfg = str(REPO / "configs" / "cpu.yaml")
@@ -213,10 +214,18 @@ def test_train_command(small_dataset, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", cfg, *sets, "--out", str(out), "--max-epochs", "1", "--quiet"]) == 0
     assert "stopped (resumable)" in capsys.readouterr().err and not (out / "model.pt").exists()
-    assert main(["train", cfg, *sets, "--out", str(out), "--resume", "--quiet"]) == 0
+    # the checkpoint records the machine's precision (train.amp: bfloat16 only where oneDNN has its
+    # kernels), and a resume on a machine of another precision says so
+    last = load_checkpoint(out / "last.pt")
+    bf16 = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    assert last["precision"] == ("bfloat16" if bf16 else "float32")
+    torch.save({**last, "precision": "float32" if bf16 else "bfloat16"}, out / "last.pt")
+    with caplog.at_level("WARNING", logger="charm3r.train.loop"):
+        assert main(["train", cfg, *sets, "--out", str(out), "--resume", "--quiet"]) == 0
+    assert "no longer one precision's result" in caplog.text
+    assert load_checkpoint(out / "model.pt")["precision"] == last["precision"]
     assert (out / "model.pt").is_file() and load_config(out / "config.yaml") == load_config(cfg, tiny_overrides(root))
     # the training labels' mean sizes travel with the model (the camera-height estimator's priors)
-    from charm3r.train import load_checkpoint
     from charm3r.train.data import label_sizes_from_labels, run_frames, training_objects
 
     run_cfg = load_config(out / "config.yaml")

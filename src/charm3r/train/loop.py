@@ -233,7 +233,10 @@ class _Run:
         self.meta = {"version": CHECKPOINT_VERSION, "config": cfg.to_dict(),
                      "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames),
                      # the size priors of the camera-height estimator (charm3r.engine.height)
-                     "label_sizes_hwl": label_sizes_from_labels(objects)}
+                     "label_sizes_hwl": label_sizes_from_labels(objects),
+                     # the backbone's and neck's arithmetic, a property of the machine (autocast_dtype):
+                     # the same config trains to other weights in another precision
+                     "precision": str(self.amp_dtype or torch.float32).removeprefix("torch.")}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
             self._alpha_from_labels(objects)
         self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
@@ -266,6 +269,10 @@ class _Run:
                      ", ".join(f"{c} {a:.3f} (n = {n})" for c, a, n in zip(TARGET_CLASSES, prior, counts)))
 
     def _load(self, ckpt: dict) -> None:
+        was = ckpt.get("precision")  # absent in checkpoints written before it was recorded
+        if was is not None and was != self.meta["precision"]:
+            log.warning("%s was trained in %s; this machine goes on in %s, so the run is no longer one "
+                        "precision's result", self.last, was, self.meta["precision"])
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scaler.load_state_dict(ckpt["scaler"])
