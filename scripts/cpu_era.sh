@@ -26,24 +26,14 @@ fi
 
 run_of() { [ $1 = cpu ] && echo runs/cpu-era || echo runs/$1-era; }
 
-# copy_metrics FROM TO: each tested model's metrics.json, FROM/tests/ to TO/tests/, where TO lacks it
-copy_metrics() {
-  [ -d $1/tests ] || return 0
-  local f rel
-  for f in $1/tests/*/height*/metrics.json; do
-    rel=${f#$1/tests/}
-    [ -f $2/tests/$rel ] && continue
-    mkdir -p $2/tests/$(dirname $rel)
-    cp $f $2/tests/$rel
-  done
-}
+. scripts/copy_metrics.sh  # copy_metrics FROM TO save|restore
 
 sweep() {  # sweep STUDY --only ... : one part of one study file, its metrics saved to git's folder
   local study=$1; shift
   local models=()
   [ $study = cpu ] || models=(--models runs/cpu-era/models)
   $BIN/charm3r sweep configs/studies/$study.yaml --out $(run_of $study) "${models[@]}" --quiet "$@" > /dev/null
-  copy_metrics $(run_of $study) $DOCS/$study
+  copy_metrics $(run_of $study) $DOCS/$study save
 }
 
 part() {
@@ -62,7 +52,7 @@ part() {
   echo "part $1 done: $(date)"
 }
 
-for s in "${STUDIES[@]}"; do copy_metrics $DOCS/$s $(run_of $s); done
+for s in "${STUDIES[@]}"; do copy_metrics $DOCS/$s $(run_of $s) restore; done
 PARTS=(1 2 3)
 [ $# -gt 0 ] && PARTS=("$@")
 for n in "${PARTS[@]}"; do part "$n"; done

@@ -30,24 +30,10 @@ report() {
   return 0
 }
 
-# copy_metrics FROM TO save|restore: each tested model's metrics.json, FROM/tests/ to TO/tests/.
-# save (a run into docs/): every model's but part 1's two, which restore() brings back from models/
-# (their predictions are re-made for the qualitative figure); restore (docs/ into a run): those the
-# run lacks
-copy_metrics() {
-  [ -d $1/tests ] || return 0
-  local f rel
-  for f in $1/tests/*/height*/metrics.json; do
-    rel=${f#$1/tests/}
-    if [ $3 = save ]; then
-      case $rel in source-s0/*|charm3r-s0/*) continue ;; esac
-    elif [ -f $2/tests/$rel ]; then
-      continue
-    fi
-    mkdir -p $2/tests/$(dirname $rel)
-    cp $f $2/tests/$rel
-  done
-}
+# each tested model's metrics.json between the run and docs/ (scripts/copy_metrics.sh); part 1's two
+# models are not saved: restore() brings them back from models/ (their predictions are re-made for
+# the qualitative figure)
+. scripts/copy_metrics.sh
 
 restore() {
   local m
@@ -110,8 +96,8 @@ part() {
     *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
   report
-  copy_metrics $OUT $DOCS save
-  copy_metrics runs/study-ablation $DOCS/ablation save
+  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
+  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
   echo "part $1 done: $(date)"
 }
 
