@@ -217,7 +217,9 @@ def test_train_command(small_dataset, tmp_path, capsys, caplog):
     # the checkpoint records the machine's precision (train.amp: bfloat16 only where oneDNN has its
     # kernels), and a resume on a machine of another precision says so
     last = load_checkpoint(out / "last.pt")
-    bf16 = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
+    from charm3r.train.loop import autocast_dtype
+
+    bf16 = autocast_dtype(torch.device("cpu")) == torch.bfloat16
     assert last["precision"] == ("bfloat16" if bf16 else "float32")
     torch.save({**last, "precision": "float32" if bf16 else "bfloat16"}, out / "last.pt")
     with caplog.at_level("WARNING", logger="charm3r.train.loop"):
