@@ -5,5 +5,5 @@ methods: [source, charm3r]
 seeds: [0]
 test_heights: all
 set:
-  - optim.epochs=30
-  - optim.lr_steps=[22, 27]
+  - optim.epochs=15
+  - optim.lr_steps=[11, 14]
