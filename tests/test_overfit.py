@@ -8,7 +8,9 @@ from charm3r.train import load_config, train
 
 from test_train import REPO
 
-EPOCHS = 300  # 2 steps each: 600 optimiser steps, 5-6 minutes on 2 CPU cores
+# batches of 4 over the 16 frames, 4 steps an epoch: 800 optimiser steps, 7 min 12 s of training on 2
+# AVX2 cores in float32 (AP2D 100.0, AP3D 94.29 there); 600 steps in batches of 8 took 12 min there
+EPOCHS = 200
 
 
 def moderate_cars(sample) -> int:
@@ -30,8 +32,8 @@ def test_overfits_a_handful_of_frames(tmp_path):
     assert sum(moderate_cars(s) for s in frames) >= 40
     (tmp_path / "ids.txt").write_text("\n".join(ids) + "\n")
     cfg = load_config(REPO / "configs" / "cpu.yaml", [
-        f"data.root={root}", f"data.image_set={tmp_path / 'ids.txt'}", "optim.batch_size=8", f"optim.epochs={EPOCHS}",
-        "optim.lr=2.5e-3", "optim.warmup_epochs=5", "optim.lr_steps=[220, 270]", "augment.flip_prob=0.0",
+        f"data.root={root}", f"data.image_set={tmp_path / 'ids.txt'}", "optim.batch_size=4", f"optim.epochs={EPOCHS}",
+        "optim.lr=2.5e-3", "optim.warmup_epochs=5", "optim.lr_steps=[147, 180]", "augment.flip_prob=0.0",
         "augment.crop_prob=0.0", "loss.htl=false", "train.workers=0"])
     ckpt = train(cfg, tmp_path / "run", progress=False)
     doc = evaluate_checkpoint(ckpt, root, 0, split="train", frame_ids=ids, device="cpu", progress=False)
