@@ -8,9 +8,10 @@ from charm3r.train import load_config, train
 
 from test_train import REPO
 
-# batches of 4 over the 16 frames, 4 steps an epoch: 800 optimiser steps, 7 min 12 s of training on 2
-# AVX2 cores in float32 (AP2D 100.0, AP3D 94.29 there); 600 steps in batches of 8 took 12 min there
+# batches of 4 over the 16 frames, 4 steps an epoch: 800 optimiser steps (README, "make test": timings)
 EPOCHS = 200
+# the learning-rate steps at the cpu recipe's fractions of the run (22 and 27 of its 30 epochs)
+LR_STEPS = [round(EPOCHS * 22 / 30), round(EPOCHS * 27 / 30)]
 
 
 def moderate_cars(sample) -> int:
@@ -33,10 +34,11 @@ def test_overfits_a_handful_of_frames(tmp_path):
     (tmp_path / "ids.txt").write_text("\n".join(ids) + "\n")
     cfg = load_config(REPO / "configs" / "cpu.yaml", [
         f"data.root={root}", f"data.image_set={tmp_path / 'ids.txt'}", "optim.batch_size=4", f"optim.epochs={EPOCHS}",
-        "optim.lr=2.5e-3", "optim.warmup_epochs=5", "optim.lr_steps=[147, 180]", "augment.flip_prob=0.0",
+        "optim.lr=2.5e-3", "optim.warmup_epochs=5", f"optim.lr_steps={LR_STEPS}", "augment.flip_prob=0.0",
         "augment.crop_prob=0.0", "loss.htl=false", "train.workers=0"])
     ckpt = train(cfg, tmp_path / "run", progress=False)
     doc = evaluate_checkpoint(ckpt, root, 0, split="train", frame_ids=ids, device="cpu", progress=False)
     car = doc["results"]["Car"]
+    print(f"Car Moderate AP2D {car['2d']['moderate']:.2f}, AP3D {car['3d']['moderate']:.2f}")  # shown by pytest -rP
     assert car["2d"]["moderate"] >= 90, car
     assert car["3d"]["moderate"] >= 80, car
