@@ -101,13 +101,62 @@ part() {
   echo "part $1 done: $(date)"
 }
 
-restore
-# every report holds part 1's two models, whose metrics are not saved (their predictions make the
-# qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done)
-$SWEEP --only source,charm3r --seeds 0 > /dev/null
-[ -d $DOCS/ablation/tests ] && $ABLATION --only source,charm3r > /dev/null
-PARTS=(1 2 3 4 5 6 7 8 9)
-[ $# -gt 0 ] && PARTS=("$@")
-for n in "${PARTS[@]}"; do
-  part "$n"
-done
+# park / unpark: a training in progress between machines. One DEVIANT model trains longer than a
+# session here, and a new machine comes without runs/, so `scripts/study.sh park` (the sweep stopped
+# first: kill -INT, which adds the killed training's time to timings.json) copies each unfinished
+# run's resume state (last.pt: weights, Adam's moments, sampler position; log.csv; config.yaml) and
+# the run's timings.json to parked/ for git, and the tested models' metrics to docs/results/study/tests/.
+# The next machine's `scripts/study.sh` puts them back before anything else (`scripts/study.sh unpark`
+# only that) and goes on from there.
+PARKED=parked
+park() {
+  local last rel
+  rm -rf $PARKED
+  for last in $OUT/models/*/last.pt runs/study-ablation/models/*/last.pt; do
+    [ -f "$last" ] && [ ! -f "$(dirname "$last")/model.pt" ] || continue
+    rel=$(dirname "${last#runs/}")
+    mkdir -p $PARKED/$rel
+    cp "$last" $(dirname "$last")/log.csv $(dirname "$last")/config.yaml $PARKED/$rel/
+    echo "parked $rel at step $(tail -1 $(dirname "$last")/log.csv | cut -d, -f2)"
+  done
+  for rel in study study-ablation; do
+    [ -d $PARKED/$rel ] && [ -f runs/$rel/timings.json ] && cp runs/$rel/timings.json $PARKED/$rel/
+  done
+  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
+  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
+  return 0
+}
+unpark() {
+  local last run
+  for last in $PARKED/*/models/*/last.pt; do
+    [ -f "$last" ] || continue
+    run=runs/$(dirname "${last#$PARKED/}")
+    [ -f $run/last.pt ] || [ -f $run/model.pt ] && continue  # this machine's own run is newer
+    mkdir -p $run
+    cp $(dirname "$last")/* $run/
+    echo "resuming $run from parked/ (step $(tail -1 $run/log.csv | cut -d, -f2))"
+  done
+  for run in study study-ablation; do
+    [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && cp $PARKED/$run/timings.json runs/$run/
+  done
+  return 0
+}
+# the whole run is read before it starts (a function), so editing this file meanwhile is safe
+main() {
+  case ${1:-} in
+    park|unpark) $1; exit 0 ;;
+  esac
+
+  unpark
+  restore
+  # every report holds part 1's two models, whose metrics are not saved (their predictions make the
+  # qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done)
+  $SWEEP --only source,charm3r --seeds 0 > /dev/null
+  [ -d $DOCS/ablation/tests ] && $ABLATION --only source,charm3r > /dev/null
+  PARTS=(1 2 3 4 5 6 7 8 9)
+  [ $# -gt 0 ] && PARTS=("$@")
+  for n in "${PARTS[@]}"; do
+    part "$n"
+  done
+}
+main "$@"; exit $?
