@@ -35,6 +35,11 @@ report() {
 # the qualitative figure)
 . scripts/copy_metrics.sh
 
+save_metrics() {  # the tested models' metrics.json into git, but part 1's (restored from models/)
+  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
+  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
+}
+
 restore() {
   local m
   for m in source charm3r; do  # part 1's models, as shipped: float16 weights, loaded into float32
@@ -96,8 +101,7 @@ part() {
     *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
   report
-  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
-  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
+  save_metrics
   echo "part $1 done: $(date)"
 }
 
@@ -110,21 +114,19 @@ part() {
 # only that) and goes on from there.
 PARKED=parked
 park() {
-  local last rel
+  local run rel
   rm -rf $PARKED
-  for last in $OUT/models/*/last.pt runs/study-ablation/models/*/last.pt; do
-    [ -f "$last" ] && [ ! -f "$(dirname "$last")/model.pt" ] || continue
-    rel=$(dirname "${last#runs/}")
+  for run in $OUT/models/* runs/study-ablation/models/*; do
+    [ -f $run/last.pt ] && [ ! -f $run/model.pt ] || continue
+    rel=${run#runs/}
     mkdir -p $PARKED/$rel
-    cp "$last" $(dirname "$last")/log.csv $(dirname "$last")/config.yaml $PARKED/$rel/
-    echo "parked $rel at step $(tail -1 $(dirname "$last")/log.csv | cut -d, -f2)"
+    cp $run/last.pt $run/log.csv $run/config.yaml $PARKED/$rel/
+    echo "parked $rel at step $(tail -1 $run/log.csv | cut -d, -f2)"
   done
   for rel in study study-ablation; do
     [ -d $PARKED/$rel ] && [ -f runs/$rel/timings.json ] && cp runs/$rel/timings.json $PARKED/$rel/
   done
-  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
-  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
-  return 0
+  save_metrics
 }
 unpark() {
   local last run
