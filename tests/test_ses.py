@@ -7,7 +7,7 @@ from torch import nn
 
 from charm3r.errors import ConfigError
 from charm3r.model.backbone import build_backbone
-from charm3r.model.ses import SESBackbone, SESConv2d, hermite_gaussian_basis, ses_convert
+from charm3r.model.ses import SESBackbone, SESConv2d, basis_coefficients, hermite_gaussian_basis, ses_convert
 
 SCALES = (0.83, 1.0)
 A = SCALES[1] / SCALES[0]  # enlarging the image by this moves the response one scale step
@@ -154,3 +154,58 @@ def test_ses_backbone_projects_over_scales(name):
         torch.testing.assert_close(one, f[:1], rtol=0, atol=1e-4 * f.abs().max().item())
     with pytest.raises(ConfigError, match="unknown backbone"):
         build_backbone("nonsense_ses")
+
+
+@pytest.mark.parametrize("k, groups", [(3, 1), (5, 4)])
+def test_transfer_keeps_a_kernel_the_basis_holds(k, groups):
+    # the transfer fits a k x k conv's kernel in the smallest scale's basis and keeps its bias; without
+    # it the layer is a fresh one. The source kernel is the k x k centre of a known expansion
+    torch.manual_seed(0)
+    scales = (0.83, 1.0)
+    K = k + 4
+    basis = hermite_gaussian_basis(scales, effective_size=k, kernel_size=K)[0]
+    coef = torch.randn(8, 8 // groups, k * k, dtype=torch.float64)
+    conv = nn.Conv2d(8, 8, K, padding=K // 2, groups=groups, bias=True)
+    with torch.no_grad():
+        conv.weight.copy_(torch.einsum("oif,fyx->oiyx", coef, basis))
+        conv.bias.normal_()
+    for transfer in (True, False):
+        src = nn.Sequential(nn.Conv2d(8, 8, k, padding=k // 2, groups=groups, bias=True))
+        with torch.no_grad():  # the k x k centre of the expansion is not the expansion: fit the K x K one
+            src[0].weight.copy_(conv.weight[..., 2:-2, 2:-2])
+            src[0].bias.copy_(conv.bias)
+        ses = ses_convert(src, scales=scales, transfer=transfer)[0]
+        if transfer:
+            torch.testing.assert_close(ses.bias, conv.bias)
+            # the fit is of the centre: its kernel is nearest the centre, closer than any other
+            # expansion, in particular closer than the true one (which has a margin)
+            got = ses.kernels()[0].double()
+            centre = F.pad(conv.weight[..., 2:-2, 2:-2].double(), (2, 2, 2, 2))
+            assert (got - centre).norm() <= (conv.weight.double() - centre).norm() + 1e-9
+        else:
+            assert not torch.allclose(ses.bias, conv.bias)
+    # a kernel the grid holds whole (K x K, margin included) is recovered exactly
+    fitted = basis_coefficients(conv.weight.detach(), basis)
+    torch.testing.assert_close(fitted.double(), coef, rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="K - k even"):
+        basis_coefficients(torch.zeros(1, 1, 4, 4), basis)
+
+
+def test_imagenet_ses_backbone_starts_from_the_fitted_kernels():
+    # with ImageNet weights the SES layers hold the basis fit of the pretrained kernels (ses_init:
+    # projected), and the network's features start nearer the pretrained one's than with random
+    # k x k layers (measured on noise images: cosine 0.2-0.3 at the first levels, against ~0)
+    torch.manual_seed(0)
+    plain = build_backbone("tf_efficientnet_lite0", weights_path="imagenet").eval()
+    fitted = build_backbone("tf_efficientnet_lite0_ses", weights_path="imagenet", ses_init="projected").eval()
+    random = build_backbone("tf_efficientnet_lite0_ses", weights_path="imagenet", ses_init="random").eval()
+    kernels = {n: m.weight for n, m in plain.named_modules() if isinstance(m, nn.Conv2d) and m.kernel_size[0] > 1}
+    ses = {n.removeprefix("body."): m for n, m in fitted.named_modules() if isinstance(m, SESConv2d)}
+    assert set(ses) == set(kernels) and len(kernels) == 17
+    for n, m in ses.items():
+        torch.testing.assert_close(m.weight, basis_coefficients(kernels[n], m.basis[0]))
+    x = smooth_image(1).float().expand(2, 3, H, H) + 0.1 * torch.randn(2, 3, H, H)
+    with torch.no_grad():
+        ref, a, b = plain(x), fitted(x), random(x)
+    cos = [[F.cosine_similarity(f, r, dim=1).mean().item() for f, r in zip(out, ref)] for out in (a, b)]
+    assert all(cf > cr + 0.05 for cf, cr in zip(cos[0][:3], cos[1][:3])), cos

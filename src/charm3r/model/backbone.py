@@ -16,11 +16,14 @@ SES_SUFFIX = "_ses"
 
 
 def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int = 3,
-                   ses_scales: tuple[float, ...] = CARLA_SCALES) -> nn.Module:
+                   ses_scales: tuple[float, ...] = CARLA_SCALES, ses_init: str = "projected") -> nn.Module:
     """A timm model in ``features_only`` mode. ``weights_path``: ``imagenet`` (the packaged ImageNet
     weights of ``tf_efficientnet_lite0/1/2``) or a local ``state_dict`` file of the timm model, which
     must fit it whole (:mod:`charm3r.model.pretrained`); for an SES backbone they load into the
-    plain network before its convolutions are made scale-equivariant.
+    plain network before its convolutions are made scale-equivariant, and with ``ses_init:
+    projected`` its ``k x k`` kernels are fitted in the SES basis (DEVIANT's start from ImageNet;
+    :func:`charm3r.model.ses.basis_coefficients`); with ``random`` only its ``1 x 1`` convolutions
+    and norms keep them.
 
     ``NAME_ses`` (``dla34_ses``, ``regnetx_002_ses``, any timm CNN with 'same'-padded convolutions):
     the timm model ``NAME`` with its ``k x k`` convolutions made scale-equivariant at ``ses_scales``
@@ -37,7 +40,7 @@ def build_backbone(name: str, *, weights_path: str | None = None, in_chans: int 
         load_backbone_weights(model, timm_name, weights_path)
     if ses:
         try:
-            model = SESBackbone(model, scales=ses_scales)
+            model = SESBackbone(model, scales=ses_scales, transfer=weights_path is not None and ses_init == "projected")
         except ValueError as exc:
             raise ConfigError(f"backbone {name!r}: {exc}") from None
     return model

@@ -38,7 +38,11 @@ class DetectorConfig:
     overfitted model); README "Design notes".
 
     ``ses_scales``: the scales of an SES backbone (``backbone: NAME_ses``, DEVIANT); DEVIANT's CARLA
-    configs use (0.83, 1.0), its KITTI config (0.83, 0.9, 1.0).
+    configs use (0.83, 1.0), its KITTI config (0.83, 0.9, 1.0). ``ses_init``: with
+    ``backbone_weights``, ``projected`` fits the pretrained ``k x k`` kernels in the SES basis at the
+    smallest scale (DEVIANT's start from ImageNet); ``random`` starts them from a He initialisation,
+    so that only the ``1 x 1`` convolutions and the norms are pretrained (the toolkit's behaviour
+    before 18 December 2026).
 
     ``backbone_weights``: ``imagenet`` (the packaged ImageNet weights of ``tf_efficientnet_lite0/1/2``)
     or a local state-dict file; None trains from scratch.
@@ -81,6 +85,7 @@ class DetectorConfig:
     plucker: bool = False
     ground_stop_grad: bool = True
     ses_scales: tuple[float, ...] = (0.83, 1.0)
+    ses_init: str = "projected"
     alpha_init: str = "labels"
     alpha_grad: str = "depth"
     ground_box_grad: bool = True
@@ -89,6 +94,7 @@ class DetectorConfig:
 
     def __post_init__(self):
         check_choice("roi_rays", self.roi_rays, ("uv", "u"))
+        check_choice("ses_init", self.ses_init, ("projected", "random"))
         check_choice("alpha_grad", self.alpha_grad, ("depth", "bottom"))
         check_choice("alpha_init", self.alpha_init, ("labels", "zero"))
         check_choice("depth_mode", self.depth_mode, DEPTH_MODES)
@@ -189,6 +195,7 @@ class Detector(nn.Module):
         self.config = config
         in_chans = 3 + (6 if config.plucker else 0)
         self.backbone = build_backbone(config.backbone, in_chans=in_chans, ses_scales=config.ses_scales,
+                                       ses_init=config.ses_init,
                                        weights_path=config.backbone_weights if load_backbone_weights else None)
         info = self.backbone.feature_info
         self.neck = StrideFourNeck(in_channels=info.channels(), reductions=info.reduction(),

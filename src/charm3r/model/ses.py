@@ -25,6 +25,12 @@ replacing its ``k x k`` convolutions (``k > 1``) with :class:`SESConv2d`; ``1 x 
 scale-equivariant as they are. Inter-scale mixing (SESN's ``scale_size > 1``) is not used, as in
 DEVIANT. :class:`SESBackbone` lifts the image to ``S`` copies at its input and projects each
 feature map over scales by a max before the neck.
+
+Pretrained weights: a ``k x k`` kernel is not a basis expansion, so :func:`basis_coefficients` fits
+one (least squares over the basis grid, the kernel centred and zero outside it) at the smallest
+scale, as DEVIANT starts its SES-DLA-34 from ImageNet (SESN's weight transfer; DEVIANT's configs set
+``scale_index_for_init: 0``). The fit is not exact: the smooth basis misses part of a 3 x 3 kernel
+(a median relative residual of 0.35 over the ImageNet ``tf_efficientnet_lite0``'s kernels).
 """
 
 from __future__ import annotations
@@ -129,11 +135,35 @@ class SESConv2d(nn.Module):
                 + (", same_pad=True" if self.same_pad else ""))
 
 
-def ses_convert(module: nn.Module, *, scales=CARLA_SCALES) -> nn.Module:
+def basis_coefficients(kernel: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
+    """The coefficients ``(C_out, C_in, F)`` whose expansion in one scale's basis ``(F, K, K)`` is
+    nearest, in the least-squares sense over the ``K x K`` grid, to ``kernel (C_out, C_in, k, k)``
+    centred in it (``K - k`` even, zero outside); float64 inside, ``kernel``'s dtype out.
+
+    A kernel that is an expansion in the basis gives back its coefficients:
+
+    >>> b = hermite_gaussian_basis((1.0,), effective_size=3, kernel_size=7)[0]
+    >>> c = torch.randn(2, 1, 9, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    >>> torch.allclose(basis_coefficients(torch.einsum("oif,fyx->oiyx", c, b), b), c)
+    True
+    """
+    k, K = kernel.shape[-1], basis.shape[-1]
+    if kernel.shape[-2] != k or (K - k) % 2 or K < k:
+        raise ValueError(f"a square k x k kernel with K - k even is needed, got {tuple(kernel.shape)} in {K} x {K}")
+    m = (K - k) // 2
+    target = F.pad(kernel.detach().double(), (m, m, m, m)).flatten(2)  # (O, I, K*K)
+    A = basis.double().flatten(1)  # (F, K*K)
+    coef = torch.linalg.lstsq(A.T, target.flatten(0, 1).T).solution.T  # (O*I, F)
+    return coef.reshape(*kernel.shape[:2], -1).to(kernel.dtype)
+
+
+def ses_convert(module: nn.Module, *, scales=CARLA_SCALES, transfer: bool = False) -> nn.Module:
     """Replace, in place, every ``k x k`` ``nn.Conv2d`` (``k > 1``, square) of ``module`` by an
     :class:`SESConv2d` of effective size ``k`` with the same channels, stride, dilation, groups and
     bias; timm's ``Conv2dSame`` (the ``tf_`` models' strided convolutions) keeps its TensorFlow
-    padding. Returns ``module``; the result takes and gives ``(B*S, C, H, W)``."""
+    padding. With ``transfer`` each new layer starts from the old one's kernel, fitted at the
+    smallest scale (:func:`basis_coefficients`), and its bias; without, from a He initialisation.
+    Returns ``module``; the result takes and gives ``(B*S, C, H, W)``."""
     from timm.layers import Conv2dSame
 
     for name, child in module.named_children():
@@ -143,11 +173,17 @@ def ses_convert(module: nn.Module, *, scales=CARLA_SCALES) -> nn.Module:
             if k[0] != k[1] or child.padding_mode != "zeros" or child.dilation[0] != child.dilation[1] or (
                     not tf_same and child.padding != (k[0] // 2 * child.dilation[0],) * 2):
                 raise ValueError(f"cannot make {name} ({child}) scale-equivariant: needs a square, 'same'-padded kernel")
-            setattr(module, name, SESConv2d(child.in_channels, child.out_channels, scales=scales,
-                                            effective_size=k[0], stride=child.stride, dilation=child.dilation[0],
-                                            groups=child.groups, bias=child.bias is not None, same_pad=tf_same))
+            ses = SESConv2d(child.in_channels, child.out_channels, scales=scales, effective_size=k[0],
+                            stride=child.stride, dilation=child.dilation[0], groups=child.groups,
+                            bias=child.bias is not None, same_pad=tf_same)
+            if transfer:
+                with torch.no_grad():
+                    ses.weight.copy_(basis_coefficients(child.weight, ses.basis[ses.scales.index(min(ses.scales))]))
+                    if child.bias is not None:
+                        ses.bias.copy_(child.bias)
+            setattr(module, name, ses)
         else:
-            ses_convert(child, scales=scales)
+            ses_convert(child, scales=scales, transfer=transfer)
     return module
 
 
@@ -156,10 +192,11 @@ class SESBackbone(nn.Module):
     maps ``(B, C_i, H / r_i, W / r_i)`` out, each the max over the ``S`` scales. ``feature_info`` is the
     wrapped model's, so the neck sees the same channels and strides as for the plain backbone."""
 
-    def __init__(self, features: nn.Module, *, scales=CARLA_SCALES):
+    def __init__(self, features: nn.Module, *, scales=CARLA_SCALES, transfer: bool = False):
+        """``transfer``: the SES layers start from ``features``' kernels (:func:`ses_convert`)."""
         super().__init__()
         self.scales = tuple(scales)
-        self.body = ses_convert(features, scales=self.scales)
+        self.body = ses_convert(features, scales=self.scales, transfer=transfer)
         self.feature_info = features.feature_info
 
     def forward_scales(self, x: torch.Tensor) -> list[torch.Tensor]:
