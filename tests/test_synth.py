@@ -308,3 +308,91 @@ def test_generate_cleans_only_its_own_half_written_files(tmp_path):
     generate(tmp_path, cfg, progress=False)
     assert not stray.exists() and (d / "label" / "000001.txt").is_file()
     assert all(p.read_text() == "not charm3r's" for p in keep)
+
+
+def test_rolling_ground_keeps_the_layout_and_the_labels_stand_on_it(tmp_path):
+    """``terrain_m``: the same layout as the flat scene of the seed; the camera rides the ground
+    (the calib's height is H above the ground under it, the ground near it is the calib's plane);
+    every label's bottom centre lies on the ground, which departs from that plane farther away."""
+    from charm3r.data import read_calib
+    from charm3r.synth.render import _world_to_level_matrix
+
+    cfg = GenerateConfig(train_scenes=2, val_scenes=0, train_heights=(0, 30), seed=3, terrain_m=1.5,
+                         train_frames_per_scene=3, frame_step_m=6.0)
+    generate(tmp_path, cfg, progress=False)
+    n, off_plane = 0, 0
+    for i in range(2):
+        scene = build_scene("train", scene_seed(cfg, "train", i), frames=3, frame_step_m=6.0, terrain_m=1.5)
+        flat = build_scene("train", scene_seed(cfg, "train", i), frames=3, frame_step_m=6.0)
+        assert [(o.xy, o.yaw) for o in scene.objects] == [(o.xy, o.yaw) for o in flat.objects]
+        assert scene.ego_poses == flat.ego_poses and 0 < scene.terrain.amplitude_m <= 1.5
+        t = scene.terrain
+        curv = t.amplitude_m * (2 * np.pi / t.wavelength_m) ** 2  # max |e''|
+        for f, pose in enumerate(scene.ego_poses):
+            for dh in (0, 30):
+                H = PRESET.base_height_m + dh_inches_to_m(dh)
+                d = tmp_path / f"height{dh}" / "training"
+                fid = f"{i * 3 + f:06d}"
+                assert read_calib(d / "calib" / f"{fid}.txt").camera().cam_height_m == pytest.approx(H, abs=1e-9)
+                M = _world_to_level_matrix(H, pose, t)
+                # ground points within 3 m of the camera: on the calib's plane, to e'' d^2 / 2
+                g = np.array([[pose[0] + dx, pose[1] + dy, float(t.z(pose[1] + dy))] for dx in (-3, 0, 3) for dy in (-3, 0, 3)])
+                level = g @ M[:3, :3].T + M[:3, 3]
+                assert np.all(np.abs(level[:, 1] - H) <= curv * 18 / 2 + 1e-9)
+                inv = np.linalg.inv(M)
+                for o in read_label(d / "label" / f"{fid}.txt"):
+                    w = inv[:3, :3] @ o.location + inv[:3, 3]
+                    # labels are written to 4 decimals
+                    assert w[2] == pytest.approx(float(t.z(w[1])), abs=1e-3), o.to_line()
+                    assert min(np.hypot(*(np.subtract(w[:2], ob.xy))) for ob in scene.objects) < 1e-3
+                    off_plane += abs(o.location[1] - H) > 0.05
+                    n += 1
+    assert n > 50 and off_plane > 5
+    from charm3r.study.shipped import generate_command
+
+    assert generate_command(tmp_path).endswith(" --seed 3 --terrain 1.5")  # a model card's data command
+
+
+def test_segmentation_pixels_lie_inside_2d_boxes_on_rolling_ground():
+    """The 2D box of a road user tilted by the slope under it holds its pixels."""
+    with Renderer(PRESET.width, PRESET.height) as r:
+        for i in range(3):
+            scene = build_scene("val", np.random.SeedSequence(200 + i), terrain_m=1.5)
+            r.load(scene)
+            frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m))
+            assert frame.objects
+            for o, body in zip(frame.objects, frame.body_ids):
+                ys, xs = np.nonzero(frame.segmentation == body)
+                x1, y1, x2, y2 = o.box2d
+                # rasterisation decides pixel coverage to within half a pixel
+                assert xs.min() >= x1 - 1 and xs.max() <= x2 + 1, o.to_line()
+                assert ys.min() >= y1 - 1 and ys.max() <= y2 + 1, o.to_line()
+
+
+def test_draped_slabs_follow_the_ground():
+    """Every piece of a draped road layer lies on the ground to within its flatness bound, raised
+    by the layer's lifted offset; the ground itself becomes one mesh on it."""
+    from charm3r.synth.parts import Part, euler_matrix
+    from charm3r.synth.terrain import DRAPE_STEP_M, LAYER_LIFT, Terrain, drape
+
+    t = Terrain(amplitude_m=1.5, wavelength_m=120.0, phase_rad=0.7)
+    curv = 1.5 * (2 * np.pi / 120.0) ** 2
+    road = Part("box", (55.0, 4.0, 0.01), pos=(1.0, 40.0, 0.004 - 0.01), euler=(0.0, 0.0, 1.4))
+    ground = Part("box", (200.0, 200.0, 0.1), pos=(0.0, 60.0, -0.1))
+    bodies = drape([[road], [ground]], t)
+    pieces = [p for b in bodies for p in b if p.kind == "box"]
+    assert len(pieces) > 40 and all(len(b) <= 60 for b in bodies)
+    for p in pieces:
+        top = p.pos + euler_matrix(p.euler) @ [0.0, 0.0, p.size[2]]
+        # the piece's top centre: the layer's offset above the ground there
+        assert top[2] - float(t.z(top[1])) == pytest.approx(0.004 * LAYER_LIFT, abs=1e-6)
+        # its corners: on the ground to within e'' (half its extent in Y)^2 / 2
+        hx, hy, hz = p.size
+        up = np.array([[sx * hx, sy * hy, hz] for sx in (-1, 1) for sy in (-1, 1)]) @ euler_matrix(p.euler).T + p.pos
+        half_y = np.ptp(up[:, 1]) / 2
+        assert np.all(np.abs(up[:, 2] - t.z(up[:, 1]) - 0.004 * LAYER_LIFT) <= curv * half_y ** 2 / 2 + 1e-3)
+        assert half_y <= DRAPE_STEP_M + 0.1  # at most DRAPE_STEP_M (+ the overlap) along each side
+    mesh = [p for b in bodies for p in b if p.kind == "mesh"]
+    assert len(mesh) == 1
+    v = np.asarray(mesh[0].profile[0])
+    np.testing.assert_allclose(v[:, 2], t.z(v[:, 1]), atol=1e-12)

@@ -19,7 +19,7 @@ def _cmd_generate(args) -> int:
                          pitch_jitter_deg=args.pitch_jitter, shadows=not args.no_shadows,
                          train_frames_per_scene=args.frames_per_scene,
                          val_frames_per_scene=args.val_frames_per_scene or args.frames_per_scene,
-                         frame_step_m=args.frame_step)
+                         frame_step_m=args.frame_step, terrain_m=args.terrain)
     shard = parse_shard(args.shard)
     print(f"rendering {estimate_frames(cfg)} frames ({cfg.train_scenes} train scenes x "
           f"{cfg.train_frames_per_scene} frames + {cfg.val_scenes} val scenes x {cfg.val_frames_per_scene}, "
@@ -333,6 +333,9 @@ def _add_generate(sub) -> None:
     g.add_argument("--shard", default="0/1", help="i/n: render only every n-th scene, from the i-th")
     g.add_argument("--pitch-jitter", type=float, default=0.0, metavar="DEG",
                    help="per-scene camera pitch drawn in +-DEG (default 0, the paper's setting)")
+    g.add_argument("--terrain", type=float, default=0.0, metavar="M",
+                   help="rolling ground: per-scene elevation amplitude drawn in [0, M] m, wavelength 120 to 240 m "
+                        "(default 0: flat, the study's streets)")
     g.add_argument("--frames-per-scene", type=int, default=1, metavar="N",
                    help="camera poses per scene, --frame-step apart along the ego lane, each rendered at "
                         "every height (default 1; the paper's data has 10)")

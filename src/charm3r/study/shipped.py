@@ -52,7 +52,8 @@ def generate_command(data_root) -> str | None:
             f"--val-scenes {g['val_scenes']} --frames-per-scene {g['train_frames_per_scene']} "
             f"--val-frames-per-scene {g['val_frames_per_scene']} --train-heights={heights['train_heights']} "
             f"--val-heights={heights['val_heights']} --seed {g['seed']}"
-            + (f" --pitch-jitter {g['pitch_jitter_deg']}" if g.get("pitch_jitter_deg") else ""))
+            + (f" --pitch-jitter {g['pitch_jitter_deg']}" if g.get("pitch_jitter_deg") else "")
+            + (f" --terrain {g['terrain_m']}" if g.get("terrain_m") else ""))
 
 
 def ship_model(checkpoint, out, *, data_root, command: str, title: str, heights=CARD_HEIGHTS,

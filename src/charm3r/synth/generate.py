@@ -75,6 +75,7 @@ class GenerateConfig:
     train_frames_per_scene: int = 1
     val_frames_per_scene: int = 1
     frame_step_m: float = 3.0
+    terrain_m: float = 0.0
 
     def __post_init__(self):
         for name in ("train_frames_per_scene", "val_frames_per_scene"):
@@ -89,6 +90,8 @@ class GenerateConfig:
                 raise ConfigError(f"{name} must be >= 0")
         if not 0 <= self.pitch_jitter_deg < 20:
             raise ConfigError(f"pitch_jitter_deg must be in [0, 20), got {self.pitch_jitter_deg}")
+        if not 0 <= self.terrain_m <= 2:
+            raise ConfigError(f"terrain_m must be in [0, 2] m, got {self.terrain_m}")
         base = PRESETS[self.preset].base_height_m
         for h in (*self.train_heights, *self.val_heights):
             if base + dh_inches_to_m(h) <= 0.1:
@@ -165,7 +168,7 @@ def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, r
     preset = PRESETS[cfg.preset]
     scene = build_scene(SPLIT_STYLES[split], scene_seed(cfg, split, scene_index),
                         pitch_jitter_deg=cfg.pitch_jitter_deg, frames=cfg.frames_per_scene(split),
-                        frame_step_m=cfg.frame_step_m)
+                        frame_step_m=cfg.frame_step_m, terrain_m=cfg.terrain_m)
     renderer.load(scene)
     n = 0
     for fid, pose in zip(cfg.frame_ids(split, scene_index), scene.ego_poses):
@@ -246,7 +249,7 @@ def write_manifest(root: Path, cfg: GenerateConfig) -> dict:
     manifest = {"format": "charm3r-multi-height", "version": __version__, "preset": asdict(preset),
                 "seed": cfg.seed, "train_heights": list(cfg.train_heights),
                 "val_heights": list(cfg.val_heights), "pitch_jitter_deg": cfg.pitch_jitter_deg,
-                "inch_m": INCH_M, "counts": counts}
+                "terrain_m": cfg.terrain_m, "inch_m": INCH_M, "counts": counts}
     atomic_write_json(root / "dataset.json", manifest)
     return manifest
 

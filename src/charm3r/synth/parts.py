@@ -17,8 +17,9 @@ class Part:
     """A primitive in its body's frame.
 
     kind: ``box`` (size = half extents xyz), ``cylinder`` (size = radius, length; axis z),
-    ``sphere`` (size = radius,) or ``prism`` (``profile``: convex polygon in the x-z plane extruded
-    along y by ``size[0]``).
+    ``sphere`` (size = radius,), ``prism`` (``profile``: convex polygon in the x-z plane extruded
+    along y by ``size[0]``) or ``mesh`` (``profile``: vertices and triangles, counter-clockwise seen
+    from the side they face; a surface such as rolling ground).
     """
 
     kind: str
@@ -64,6 +65,8 @@ class Scene:
     # camera poses along the ego lane, one per frame: world (X, Y) and yaw (rad, counter-clockwise
     # from +Y about the up axis); the first is the origin
     ego_poses: tuple = ((0.0, 0.0, 0.0),)
+    # rolling ground (a ``charm3r.synth.terrain.Terrain``); None: the flat ground Z = 0
+    terrain: object = None
 
 
 def footprints_overlap(a: np.ndarray, b: np.ndarray) -> bool:
@@ -88,6 +91,19 @@ def euler_matrix(euler) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
+def euler_from_matrix(R) -> tuple:
+    """The ``(roll, pitch, yaw)`` of :func:`euler_matrix` that gives rotation ``R`` (pitch in
+    [-pi/2, pi/2]).
+
+    >>> e = euler_from_matrix(euler_matrix((0.1, -0.2, 2.5)))
+    >>> [round(float(v), 12) for v in e]
+    [0.1, -0.2, 2.5]
+    """
+    R = np.asarray(R, dtype=np.float64)
+    pitch = math.asin(max(-1.0, min(1.0, -R[2, 0])))
+    return (math.atan2(R[2, 1], R[2, 2]), pitch, math.atan2(R[1, 0], R[0, 0]))
+
+
 def part_points(part: Part) -> np.ndarray:
     """Points whose convex hull contains the part (exact for boxes and prisms), body frame."""
     if part.kind == "box":
@@ -101,6 +117,8 @@ def part_points(part: Part) -> np.ndarray:
     elif part.kind == "sphere":
         r = part.size[0]
         local = np.array([[sx * r, sy * r, sz * r] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    elif part.kind == "mesh":
+        local = np.asarray(part.profile[0], dtype=np.float64)
     elif part.kind == "prism":
         prof = np.asarray(part.profile)
         w = part.size[0] / 2

@@ -16,7 +16,7 @@ import pybullet as pb
 
 from ..data.kitti import Object3D
 from ..geometry import Camera, alpha_from_rotation_y, box2d_of_corners, box3d_corners, wrap_angle
-from .parts import Part, Scene
+from .parts import Part, Scene, euler_from_matrix, euler_matrix
 
 NEAR_M, FAR_M = 0.1, 300.0
 MIN_DEPTH_M = 2.0
@@ -37,15 +37,25 @@ def occlusion_level(visible_fraction: float) -> int | None:
 ORIGIN_POSE = (0.0, 0.0, 0.0)
 
 
-def _world_to_level_matrix(cam_height_m: float, pose=ORIGIN_POSE) -> np.ndarray:
+def _world_to_level_matrix(cam_height_m: float, pose=ORIGIN_POSE, terrain=None) -> np.ndarray:
     """4x4 map from the scene world (X right, Y forward, Z up) to the level camera frame (x right,
     y down, z forward) of a camera at world ``(X, Y, cam_height_m)`` with yaw ``pose[2]`` (rad,
-    counter-clockwise from +Y)."""
+    counter-clockwise from +Y). On rolling ground (``terrain``) the frame is the ground's tangent
+    plane at ``(X, Y)``: the camera is ``cam_height_m`` above it along its normal."""
     x0, y0, yaw = pose
     c, s = math.cos(yaw), math.sin(yaw)
     local = np.eye(4)  # world -> ego (x right, y forward, z up)
-    local[:2, :2] = [[c, s], [-s, c]]
-    local[:2, 3] = -(local[:2, :2] @ [x0, y0])
+    if terrain is None:
+        local[:2, :2] = [[c, s], [-s, c]]
+        local[:2, 3] = -(local[:2, :2] @ [x0, y0])
+    else:
+        g = float(terrain.slope(y0))
+        up = np.array([0.0, -g, 1.0]) / math.hypot(1.0, g)
+        ahead = np.array([-s, c, 0.0])
+        ahead = ahead - (ahead @ up) * up
+        ahead /= np.linalg.norm(ahead)
+        local[:3, :3] = np.stack([np.cross(ahead, up), ahead, up])
+        local[:3, 3] = -(local[:3, :3] @ [x0, y0, float(terrain.z(y0))])
     M = np.zeros((4, 4))
     M[:3, :3] = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # ego -> level frame
     M[:3, 3] = [0.0, cam_height_m, 0.0]
@@ -53,17 +63,17 @@ def _world_to_level_matrix(cam_height_m: float, pose=ORIGIN_POSE) -> np.ndarray:
     return M @ local
 
 
-def world_to_level(points_world, cam_height_m: float, pose=ORIGIN_POSE):
+def world_to_level(points_world, cam_height_m: float, pose=ORIGIN_POSE, terrain=None):
     """Scene world points ``(..., 3)`` in the level camera frame of a camera at ``pose``."""
     p = np.asarray(points_world, dtype=np.float64)
-    M = _world_to_level_matrix(cam_height_m, pose)
+    M = _world_to_level_matrix(cam_height_m, pose, terrain)
     return p @ M[:3, :3].T + M[:3, 3]
 
 
-def view_matrix(camera: Camera, pose=ORIGIN_POSE) -> list[float]:
+def view_matrix(camera: Camera, pose=ORIGIN_POSE, terrain=None) -> list[float]:
     """OpenGL view matrix (column-major, 16 floats) of a camera at ``pose`` (world X, Y, yaw) and
-    height H in the scene world."""
-    M = _world_to_level_matrix(camera.cam_height_m, pose)
+    height H in the scene world (above ``terrain`` where given)."""
+    M = _world_to_level_matrix(camera.cam_height_m, pose, terrain)
     C = np.eye(4)
     C[:3, :3] = camera.R
     gl = np.diag([1.0, -1.0, -1.0, 1.0])  # camera frame (y down, z forward) -> OpenGL eye frame
@@ -117,6 +127,18 @@ def _prism_mesh(profile, width):
     return verts, idx, normals
 
 
+def _surface_mesh(vertices, triangles):
+    """Vertices, indices and per-vertex normals (area-weighted face normals) of a triangle mesh."""
+    v = np.asarray(vertices, dtype=np.float64)
+    t = np.asarray(triangles, dtype=np.int64)
+    face = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    normals = np.zeros_like(v)
+    for i in range(3):
+        np.add.at(normals, t[:, i], face)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    return v.tolist(), t.ravel().tolist(), normals.tolist()
+
+
 def _visual_shape(client: int, part: Part) -> int:
     """A pybullet visual shape carrying the part's own pose in its body's frame."""
     kw = dict(rgbaColor=list(part.rgba), visualFramePosition=list(part.pos),
@@ -127,22 +149,26 @@ def _visual_shape(client: int, part: Part) -> int:
         return pb.createVisualShape(pb.GEOM_CYLINDER, radius=part.size[0], length=part.size[1], **kw)
     if part.kind == "sphere":
         return pb.createVisualShape(pb.GEOM_SPHERE, radius=part.size[0], **kw)
-    if part.kind == "prism":
-        v, i, n = _prism_mesh(part.profile, part.size[0])
+    if part.kind == "prism" or part.kind == "mesh":
+        v, i, n = (_prism_mesh(part.profile, part.size[0]) if part.kind == "prism"
+                   else _surface_mesh(*part.profile))
         return pb.createVisualShape(pb.GEOM_MESH, vertices=v, indices=i, normals=n, **kw)
     raise ValueError(f"unknown part kind {part.kind!r}")
 
 
-def spawn(client: int, parts: list[Part], xy=(0.0, 0.0), yaw: float = 0.0, z: float = 0.0) -> int:
-    """One multibody at ``(x, y, z)`` with heading ``yaw`` from parts given in its own frame.
+def spawn(client: int, parts: list[Part], xy=(0.0, 0.0), yaw: float = 0.0, z: float = 0.0,
+          tilt=None) -> int:
+    """One multibody at ``(x, y, z)`` with heading ``yaw`` from parts given in its own frame;
+    ``tilt``, a rotation matrix, then turns it (a road user on a slope).
 
     Each shape carries its part's pose, so the fixed links all sit at the body's origin.
     """
     shapes = [_visual_shape(client, p) for p in parts]
     n = len(parts) - 1
+    euler = (0.0, 0.0, yaw) if tilt is None else euler_from_matrix(tilt @ euler_matrix((0.0, 0.0, yaw)))
     return pb.createMultiBody(
         baseMass=0, baseVisualShapeIndex=shapes[0], basePosition=[xy[0], xy[1], z],
-        baseOrientation=pb.getQuaternionFromEuler((0.0, 0.0, yaw)),
+        baseOrientation=pb.getQuaternionFromEuler(euler),
         linkMasses=[0] * n, linkCollisionShapeIndices=[-1] * n, linkVisualShapeIndices=shapes[1:],
         linkPositions=[[0, 0, 0]] * n, linkOrientations=[[0, 0, 0, 1]] * n,
         linkInertialFramePositions=[[0, 0, 0]] * n, linkInertialFrameOrientations=[[0, 0, 0, 1]] * n,
@@ -186,16 +212,25 @@ class Renderer:
             pb.resetSimulation(physicsClientId=c)
         for parts in scene.scenery:
             spawn(self.main, parts)
-        self.main_ids = [spawn(self.main, o.parts, o.xy, o.yaw) for o in scene.objects]
-        self.solo_ids = [spawn(self.solo, o.parts, o.xy, o.yaw, z=PARKED_Z) for o in scene.objects]
+        ground = [self._ground_pose(scene, o) for o in scene.objects]
+        self.main_ids = [spawn(self.main, o.parts, o.xy, o.yaw, z, tilt) for o, (z, tilt) in zip(scene.objects, ground)]
+        self.solo_ids = [spawn(self.solo, o.parts, o.xy, o.yaw, PARKED_Z + z, tilt)
+                         for o, (z, tilt) in zip(scene.objects, ground)]
         self.solo_parked = [pb.getBasePositionAndOrientation(b, physicsClientId=self.solo)
                             for b in self.solo_ids]
         self.scene = scene
 
+    @staticmethod
+    def _ground_pose(scene: Scene, obj):
+        """Elevation and tilt (None on flat ground) of a road user's ground point."""
+        if scene.terrain is None:
+            return 0.0, None
+        return float(scene.terrain.z(obj.xy[1])), scene.terrain.tilt(obj.xy[1])
+
     def _get(self, client, width, height, camera, x0=0, y0=0, shadow=False):
         scene = self.scene
         _, _, rgba, _, seg = pb.getCameraImage(
-            width, height, viewMatrix=view_matrix(camera, self.pose),
+            width, height, viewMatrix=view_matrix(camera, self.pose, scene.terrain),
             projectionMatrix=projection_matrix(camera.K, width, height, x0, y0),
             renderer=pb.ER_TINY_RENDERER, shadow=int(shadow), lightDirection=list(scene.light_dir),
             lightColor=list(scene.light_color), lightAmbientCoeff=scene.ambient,
@@ -241,9 +276,21 @@ class Renderer:
     def _label(self, i, obj, camera: Camera, visible_px: int) -> Object3D | None:
         h, w, l = obj.dims_hwl
         dims = np.array([h, w, l])
-        loc_level = world_to_level(np.array([obj.xy[0], obj.xy[1], 0.0]), camera.cam_height_m, self.pose)
-        ry = float(wrap_angle(-(obj.yaw - self.pose[2])))
-        corners_cam = box3d_corners(loc_level[None], dims[None], np.array([ry])) @ camera.R.T
+        terrain = self.scene.terrain
+        z, tilt = self._ground_pose(self.scene, obj)
+        loc_level = world_to_level(np.array([obj.xy[0], obj.xy[1], z]), camera.cam_height_m, self.pose, terrain)
+        if terrain is None:
+            ry = float(wrap_angle(-(obj.yaw - self.pose[2])))
+        else:  # the heading in the camera's frame; the slope's tilt of the box is not labelled (as in KITTI)
+            heading = _world_to_level_matrix(camera.cam_height_m, self.pose, terrain)[:3, :3] @ (
+                tilt @ [math.cos(obj.yaw), math.sin(obj.yaw), 0.0])
+            ry = float(wrap_angle(math.atan2(-heading[2], heading[0])))
+        if terrain is None:
+            corners_cam = box3d_corners(loc_level[None], dims[None], np.array([ry])) @ camera.R.T
+        else:  # the 2D box is that of the object as it stands, tilted with the slope
+            local = np.array([[sx * l / 2, sy * w / 2, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (0.0, h)])
+            world = local @ (tilt @ euler_matrix((0.0, 0.0, obj.yaw))).T + [obj.xy[0], obj.xy[1], z]
+            corners_cam = world_to_level(world, camera.cam_height_m, self.pose, terrain)[None] @ camera.R.T
         loc_cam = camera.R @ loc_level
         if loc_cam[2] < MIN_DEPTH_M:
             return None

@@ -14,6 +14,7 @@ import numpy as np
 
 from .objects import make_car, make_cyclist, make_pedestrian
 from .parts import Part, Scene, SceneObject, footprints_overlap
+from .terrain import drape, draw_terrain
 
 
 @dataclass(frozen=True)
@@ -318,12 +319,17 @@ class SceneBuilder:
 
 
 def build_scene(style: str, seed_seq: np.random.SeedSequence, *, pitch_jitter_deg: float = 0.0,
-                frames: int = 1, frame_step_m: float = 3.0) -> Scene:
+                frames: int = 1, frame_step_m: float = 3.0, terrain_m: float = 0.0) -> Scene:
     """The scene of one seed. ``pitch_jitter_deg`` draws a camera pitch in +-that many degrees;
     ``frames`` camera poses ``frame_step_m`` apart along the ego lane (one: the origin only, the
-    scene then identical to what earlier versions built from the seed)."""
+    scene then identical to what earlier versions built from the seed); ``terrain_m`` > 0 lays it
+    on rolling ground of amplitude up to that (:mod:`charm3r.synth.terrain`). Both are drawn after
+    the scene, so its layout is that of the same seed without them."""
     rng = np.random.default_rng(seed_seq)
     scene = SceneBuilder(STYLES[style], rng, frames=frames, frame_step_m=frame_step_m).build()
     if pitch_jitter_deg > 0:
         scene.pitch_rad = math.radians(float(rng.uniform(-pitch_jitter_deg, pitch_jitter_deg)))
+    if terrain_m > 0:
+        scene.terrain = draw_terrain(rng, terrain_m)
+        scene.scenery = drape(scene.scenery, scene.terrain)
     return scene
