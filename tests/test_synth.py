@@ -336,7 +336,8 @@ def test_rolling_ground_keeps_the_layout_and_the_labels_stand_on_it(tmp_path):
                 assert read_calib(d / "calib" / f"{fid}.txt").camera().cam_height_m == pytest.approx(H, abs=1e-9)
                 M = _world_to_level_matrix(H, pose, t)
                 # ground points within 3 m of the camera: on the calib's plane, to e'' d^2 / 2
-                g = np.array([[pose[0] + dx, pose[1] + dy, float(t.z(pose[1] + dy))] for dx in (-3, 0, 3) for dy in (-3, 0, 3)])
+                g = np.array([[pose[0] + dx, pose[1] + dy, float(t.z(pose[1] + dy))]
+                              for dx in (-3, 0, 3) for dy in (-3, 0, 3)])
                 level = g @ M[:3, :3].T + M[:3, 3]
                 assert np.all(np.abs(level[:, 1] - H) <= curv * 18 / 2 + 1e-9)
                 inv = np.linalg.inv(M)
