@@ -63,20 +63,23 @@ def test_heights_share_the_layout(small_dataset):
     assert matched > 50
 
 
+def assert_pixels_inside_boxes(frame):
+    assert frame.objects
+    for o, body in zip(frame.objects, frame.body_ids):
+        ys, xs = np.nonzero(frame.segmentation == body)
+        x1, y1, x2, y2 = o.box2d
+        # rasterisation decides pixel coverage to within half a pixel
+        assert xs.min() >= x1 - 1 and xs.max() <= x2 + 1, o.to_line()
+        assert ys.min() >= y1 - 1 and ys.max() <= y2 + 1, o.to_line()
+
+
 def test_segmentation_pixels_lie_inside_2d_boxes():
     with Renderer(PRESET.width, PRESET.height) as r:
         for i in range(3):
             scene = build_scene("val", np.random.SeedSequence(100 + i))
             r.load(scene)
             for dh in (-27, 30):
-                frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m + dh_inches_to_m(dh)))
-                assert frame.objects
-                for o, body in zip(frame.objects, frame.body_ids):
-                    ys, xs = np.nonzero(frame.segmentation == body)
-                    x1, y1, x2, y2 = o.box2d
-                    # rasterisation decides pixel coverage to within half a pixel
-                    assert xs.min() >= x1 - 1 and xs.max() <= x2 + 1, o.to_line()
-                    assert ys.min() >= y1 - 1 and ys.max() <= y2 + 1, o.to_line()
+                assert_pixels_inside_boxes(r.render(Camera.level(PRESET.K, PRESET.base_height_m + dh_inches_to_m(dh))))
 
 
 _FRESH = """
@@ -360,14 +363,7 @@ def test_segmentation_pixels_lie_inside_2d_boxes_on_rolling_ground():
         for i in range(3):
             scene = build_scene("val", np.random.SeedSequence(200 + i), terrain_m=1.5)
             r.load(scene)
-            frame = r.render(Camera.level(PRESET.K, PRESET.base_height_m))
-            assert frame.objects
-            for o, body in zip(frame.objects, frame.body_ids):
-                ys, xs = np.nonzero(frame.segmentation == body)
-                x1, y1, x2, y2 = o.box2d
-                # rasterisation decides pixel coverage to within half a pixel
-                assert xs.min() >= x1 - 1 and xs.max() <= x2 + 1, o.to_line()
-                assert ys.min() >= y1 - 1 and ys.max() <= y2 + 1, o.to_line()
+            assert_pixels_inside_boxes(r.render(Camera.level(PRESET.K, PRESET.base_height_m)))
 
 
 def test_draped_slabs_follow_the_ground():
