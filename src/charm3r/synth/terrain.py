@@ -4,15 +4,15 @@ draped on it.
 On a flat street with a level camera at one height, an object's image row is an exact depth cue
 (``(v_b - c_y) / f_y = H / z``), and a detector trained there learns to read it (README, "What the
 misses come from"). A camera pitch does not hide that cue: the network reads the row against the
-horizon it sees. A ground that rises and falls ahead of the camera does: an object on a crest sits
-higher in the image than one at the same depth on the flat. CARLA's Town03, the paper's training
-town, has such slopes.
+horizon it sees. A ground that rises and falls ahead of the camera spoils it: an object on a crest
+sits higher in the image than one at the same depth on the flat. It spoils it by ``e'' d^2 / 2``,
+so mostly far away; a Source trained on it still reads the near cars' rows (README).
 
 The elevation is ``e(Y) = A (sin(2 pi Y / L + phi) - sin(phi))`` (so ``e(0) = 0``). The camera rides
 the ground: at each ego pose it sits ``H`` above the ground along the ground's normal and looks along
 the road's tangent plane there, so the calib (height and pitch to the ground under the camera)
 stays exact and only the ground farther away departs from that plane (by ``e'' d^2 / 2`` at a
-distance ``d``). Road users stand upright at their ground point, tilted with the slope there.
+distance ``d``). Road users stand on their ground point, tilted with the slope there.
 """
 
 from __future__ import annotations
@@ -33,8 +33,9 @@ DRAPE_STEP_M = 2.0
 # flatness error
 LAYER_LIFT = 5.0
 # a building on a slope gets this much wall below its ground point, so that its downhill end does
-# not float (the steepest grade over its 22 m is about 0.9 m)
+# not float (at the steepest grade ``terrain_m`` allows, 10.5 %, half of a 22 m building drops 1.2 m)
 FOOTING_M = 1.5
+# pybullet drew nothing of a 178-part body here; the flat scenery comes in bodies of <= 60 parts
 BODY_PARTS = 60
 # and no piece is longer than this either way: TinyRenderer's shadow pass scans each triangle's
 # bounding box, so 200 strips across the 400 m ground cost 20x the flat ground's render time
@@ -146,6 +147,5 @@ def drape(scenery: list[list[Part]], terrain: Terrain, step: float = DRAPE_STEP_
                 parts.append(_ground_mesh(p, terrain, step))
             else:
                 parts.extend(_drape_slab(p, terrain, step))
-        # pybullet keeps at most 128 links in one body (the flat scenery comes in bodies of <= 60)
         out.extend(parts[i:i + BODY_PARTS] for i in range(0, len(parts), BODY_PARTS))
     return out
