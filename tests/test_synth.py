@@ -366,14 +366,18 @@ def test_segmentation_pixels_lie_inside_2d_boxes_on_rolling_ground():
             assert_pixels_inside_boxes(r.render(Camera.level(PRESET.K, PRESET.base_height_m)))
 
 
-def test_draped_slabs_follow_the_ground():
+@pytest.mark.parametrize("amplitude, wavelength", [(1.5, 120.0), (0.2, 20.0)])
+def test_draped_slabs_follow_the_ground(amplitude, wavelength):
     """Every piece of a draped road layer lies on the ground to within its flatness bound, raised
-    by the layer's lifted offset; the ground itself becomes one mesh on it."""
+    by the layer's lifted offset; the ground itself becomes one mesh on it. A short wave gets
+    smaller pieces, so that the bound stays at FLAT_TOL_M."""
     from charm3r.synth.parts import Part, euler_matrix
-    from charm3r.synth.terrain import DRAPE_STEP_M, LAYER_LIFT, Terrain, drape
+    from charm3r.synth.terrain import DRAPE_STEP_M, FLAT_TOL_M, LAYER_LIFT, Terrain, drape, drape_step
 
-    t = Terrain(amplitude_m=1.5, wavelength_m=120.0, phase_rad=0.7)
-    curv = 1.5 * (2 * np.pi / 120.0) ** 2
+    t = Terrain(amplitude_m=amplitude, wavelength_m=wavelength, phase_rad=0.7)
+    curv = amplitude * (2 * np.pi / wavelength) ** 2
+    step = drape_step(t)
+    assert step == (DRAPE_STEP_M if wavelength >= 120 else pytest.approx(np.sqrt(2 * FLAT_TOL_M / curv)))
     road = Part("box", (55.0, 4.0, 0.01), pos=(1.0, 40.0, 0.004 - 0.01), euler=(0.0, 0.0, 1.4))
     ground = Part("box", (200.0, 200.0, 0.1), pos=(0.0, 60.0, -0.1))
     bodies = drape([[road], [ground]], t)
@@ -388,7 +392,7 @@ def test_draped_slabs_follow_the_ground():
         up = np.array([[sx * hx, sy * hy, hz] for sx in (-1, 1) for sy in (-1, 1)]) @ euler_matrix(p.euler).T + p.pos
         half_y = np.ptp(up[:, 1]) / 2
         assert np.all(np.abs(up[:, 2] - t.z(up[:, 1]) - 0.004 * LAYER_LIFT) <= curv * half_y ** 2 / 2 + 1e-3)
-        assert half_y <= DRAPE_STEP_M + 0.1  # at most DRAPE_STEP_M (+ the overlap) along each side
+        assert half_y <= step + 0.1  # at most the step (+ the overlap) along each side
     mesh = [p for b in bodies for p in b if p.kind == "mesh"]
     assert len(mesh) == 1
     v = np.asarray(mesh[0].profile[0])

@@ -11,7 +11,7 @@ from .errors import Charm3rError
 
 def _cmd_generate(args) -> int:
     from .synth import GenerateConfig, generate, parse_heights, parse_shard
-    from .synth.generate import estimate_frames
+    from .synth.generate import estimate_frames, parse_range
 
     cfg = GenerateConfig(preset=args.preset, train_scenes=args.train_scenes, val_scenes=args.val_scenes,
                          train_heights=tuple(parse_heights(args.train_heights)),
@@ -19,7 +19,8 @@ def _cmd_generate(args) -> int:
                          pitch_jitter_deg=args.pitch_jitter, shadows=not args.no_shadows,
                          train_frames_per_scene=args.frames_per_scene,
                          val_frames_per_scene=args.val_frames_per_scene or args.frames_per_scene,
-                         frame_step_m=args.frame_step, terrain_m=args.terrain)
+                         frame_step_m=args.frame_step, terrain_m=args.terrain,
+                         terrain_wavelength_m=parse_range(args.terrain_wavelength, "--terrain-wavelength"))
     shard = parse_shard(args.shard)
     print(f"rendering {estimate_frames(cfg)} frames ({cfg.train_scenes} train scenes x "
           f"{cfg.train_frames_per_scene} frames + {cfg.val_scenes} val scenes x {cfg.val_frames_per_scene}, "
@@ -336,6 +337,8 @@ def _add_generate(sub) -> None:
     g.add_argument("--terrain", type=float, default=0.0, metavar="M",
                    help="rolling ground: per-scene elevation amplitude drawn in [0, M] m, wavelength 120 to 240 m "
                         "(default 0: flat, the study's streets)")
+    g.add_argument("--terrain-wavelength", default="120,240", metavar="LOW,HIGH",
+                   help="with --terrain: the wavelength range in metres (default 120,240)")
     g.add_argument("--frames-per-scene", type=int, default=1, metavar="N",
                    help="camera poses per scene, --frame-step apart along the ego lane, each rendered at "
                         "every height (default 1; the paper's data has 10)")

@@ -53,7 +53,9 @@ def generate_command(data_root) -> str | None:
             f"--val-frames-per-scene {g['val_frames_per_scene']} --train-heights={heights['train_heights']} "
             f"--val-heights={heights['val_heights']} --seed {g['seed']}"
             + (f" --pitch-jitter {g['pitch_jitter_deg']}" if g.get("pitch_jitter_deg") else "")
-            + (f" --terrain {g['terrain_m']}" if g.get("terrain_m") else ""))
+            + (f" --terrain {g['terrain_m']}" if g.get("terrain_m") else "")
+            + (f" --terrain-wavelength {','.join(str(v) for v in g['terrain_wavelength_m'])}"
+               if g.get("terrain_m") and g.get("terrain_wavelength_m", [120.0, 240.0]) != [120.0, 240.0] else ""))
 
 
 def ship_model(checkpoint, out, *, data_root, command: str, title: str, heights=CARD_HEIGHTS,

@@ -49,6 +49,15 @@ def parse_heights(text: str) -> list[int]:
     return sorted(set(heights))
 
 
+def parse_range(text: str, name: str) -> tuple[float, float]:
+    """``"low,high"`` in metres, for the argument ``name``."""
+    try:
+        lo, hi = (float(t) for t in str(text).split(","))
+    except ValueError:
+        raise ConfigError(f"{name} must look like low,high (metres), got {text!r}") from None
+    return lo, hi
+
+
 def parse_shard(text: str) -> tuple[int, int]:
     """``"i/n"`` with 0 <= i < n."""
     try:
@@ -76,6 +85,7 @@ class GenerateConfig:
     val_frames_per_scene: int = 1
     frame_step_m: float = 3.0
     terrain_m: float = 0.0
+    terrain_wavelength_m: tuple[float, float] = (120.0, 240.0)
 
     def __post_init__(self):
         for name in ("train_frames_per_scene", "val_frames_per_scene"):
@@ -92,6 +102,9 @@ class GenerateConfig:
             raise ConfigError(f"pitch_jitter_deg must be in [0, 20), got {self.pitch_jitter_deg}")
         if not 0 <= self.terrain_m <= 2:
             raise ConfigError(f"terrain_m must be in [0, 2] m, got {self.terrain_m}")
+        lo, hi = self.terrain_wavelength_m
+        if not 5 <= lo <= hi <= 1000:
+            raise ConfigError(f"terrain_wavelength_m must be 5 <= low <= high <= 1000 m, got {self.terrain_wavelength_m}")
         base = PRESETS[self.preset].base_height_m
         for h in (*self.train_heights, *self.val_heights):
             if base + dh_inches_to_m(h) <= 0.1:
@@ -117,6 +130,7 @@ class GenerateConfig:
     def to_json(self) -> dict:
         d = asdict(self)
         d["train_heights"], d["val_heights"] = list(self.train_heights), list(self.val_heights)
+        d["terrain_wavelength_m"] = list(self.terrain_wavelength_m)
         return d
 
 
@@ -168,7 +182,8 @@ def render_unit(root: Path, cfg: GenerateConfig, split: str, scene_index: int, r
     preset = PRESETS[cfg.preset]
     scene = build_scene(SPLIT_STYLES[split], scene_seed(cfg, split, scene_index),
                         pitch_jitter_deg=cfg.pitch_jitter_deg, frames=cfg.frames_per_scene(split),
-                        frame_step_m=cfg.frame_step_m, terrain_m=cfg.terrain_m)
+                        frame_step_m=cfg.frame_step_m, terrain_m=cfg.terrain_m,
+                        terrain_wavelength_m=cfg.terrain_wavelength_m)
     renderer.load(scene)
     n = 0
     for fid, pose in zip(cfg.frame_ids(split, scene_index), scene.ego_poses):
@@ -249,7 +264,7 @@ def write_manifest(root: Path, cfg: GenerateConfig) -> dict:
     manifest = {"format": "charm3r-multi-height", "version": __version__, "preset": asdict(preset),
                 "seed": cfg.seed, "train_heights": list(cfg.train_heights),
                 "val_heights": list(cfg.val_heights), "pitch_jitter_deg": cfg.pitch_jitter_deg,
-                "terrain_m": cfg.terrain_m, "inch_m": INCH_M, "counts": counts}
+                "terrain_m": cfg.terrain_m, "terrain_wavelength_m": list(cfg.terrain_wavelength_m), "inch_m": INCH_M, "counts": counts}
     atomic_write_json(root / "dataset.json", manifest)
     return manifest
 

@@ -319,17 +319,19 @@ class SceneBuilder:
 
 
 def build_scene(style: str, seed_seq: np.random.SeedSequence, *, pitch_jitter_deg: float = 0.0,
-                frames: int = 1, frame_step_m: float = 3.0, terrain_m: float = 0.0) -> Scene:
+                frames: int = 1, frame_step_m: float = 3.0, terrain_m: float = 0.0,
+                terrain_wavelength_m=(120.0, 240.0)) -> Scene:
     """The scene of one seed. ``pitch_jitter_deg`` draws a camera pitch in +-that many degrees;
     ``frames`` camera poses ``frame_step_m`` apart along the ego lane (one: the origin only, the
     scene then identical to what earlier versions built from the seed); ``terrain_m`` > 0 lays it
-    on rolling ground of amplitude up to that (:mod:`charm3r.synth.terrain`). Both are drawn after
+    on rolling ground of amplitude up to that and a wavelength in ``terrain_wavelength_m``
+    (:mod:`charm3r.synth.terrain`). Both are drawn after
     the scene, so its layout is that of the same seed without them."""
     rng = np.random.default_rng(seed_seq)
     scene = SceneBuilder(STYLES[style], rng, frames=frames, frame_step_m=frame_step_m).build()
     if pitch_jitter_deg > 0:
         scene.pitch_rad = math.radians(float(rng.uniform(-pitch_jitter_deg, pitch_jitter_deg)))
     if terrain_m > 0:
-        scene.terrain = draw_terrain(rng, terrain_m)
+        scene.terrain = draw_terrain(rng, terrain_m, terrain_wavelength_m)
         scene.scenery = drape(scene.scenery, scene.terrain)
     return scene

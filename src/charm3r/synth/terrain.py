@@ -25,12 +25,14 @@ import numpy as np
 from .parts import Part, euler_from_matrix, euler_matrix
 
 # draped slabs are cut so that each side of a piece spans at most this in world Y (the piece at
-# most twice this), which keeps a flat piece within e'' STEP^2 / 2 of the ground: 8 mm at the
-# largest curvature ``terrain_m`` allows (2 m over a 120 m wave), 4 mm at 1 m
+# most twice this), which keeps a flat piece within e'' STEP^2 / 2 of the ground: 11 mm at the
+# largest amplitude over the default shortest wave (2 m over 120 m), 5.5 mm at 1 m
 DRAPE_STEP_M = 2.0
+# on shorter waves the step shrinks to keep that bound at FLAT_TOL_M
+FLAT_TOL_M = 0.011
 # the thin road layers (asphalt 4 mm above the ground, markings 8 mm, ...) are raised this many
-# times their offset on rolling ground, so that the layers lie 5 to 20 mm apart, above the pieces'
-# flatness error
+# times their offset on rolling ground, so that the layers lie 5 to 25 mm apart, mostly above the
+# pieces' flatness error (which peaks on the crests and troughs)
 LAYER_LIFT = 5.0
 # a building on a slope gets this much wall below its ground point, so that its downhill end does
 # not float (at the steepest grade ``terrain_m`` allows, 10.5 %, half of a 22 m building drops 1.2 m)
@@ -64,6 +66,10 @@ class Terrain:
         """``de/dY`` at world Y (the grade along +Y)."""
         return self.amplitude_m * 2 * math.pi / self.wavelength_m * np.cos(self._arg(y))
 
+    def curvature(self) -> float:
+        """The largest ``|e''|`` (1/m)."""
+        return self.amplitude_m * (2 * math.pi / self.wavelength_m) ** 2
+
     def tilt(self, y) -> np.ndarray:
         """The rotation about world X that turns world up into the ground normal at Y."""
         t = math.atan(float(self.slope(y)))
@@ -71,9 +77,10 @@ class Terrain:
         return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
-def draw_terrain(rng: np.random.Generator, amplitude_m: float) -> Terrain:
-    """A random rolling ground of amplitude up to ``amplitude_m`` and wavelength 120 to 240 m."""
-    return Terrain(amplitude_m=float(rng.uniform(0.0, amplitude_m)), wavelength_m=float(rng.uniform(120.0, 240.0)),
+def draw_terrain(rng: np.random.Generator, amplitude_m: float, wavelength_m=(120.0, 240.0)) -> Terrain:
+    """A random rolling ground of amplitude up to ``amplitude_m`` and a wavelength drawn in
+    ``wavelength_m`` (low, high)."""
+    return Terrain(amplitude_m=float(rng.uniform(0.0, amplitude_m)), wavelength_m=float(rng.uniform(*wavelength_m)),
                    phase_rad=float(rng.uniform(0.0, 2 * math.pi)))
 
 
@@ -131,10 +138,18 @@ def _lifted(p: Part, dz: float) -> Part:
     return Part(p.kind, size, (p.pos[0], p.pos[1], z + dz), p.euler, p.rgba, p.profile)
 
 
-def drape(scenery: list[list[Part]], terrain: Terrain, step: float = DRAPE_STEP_M) -> list[list[Part]]:
-    """The scenery on rolling ground: slabs cut into pieces that follow it; every other part of a
-    body (a building and its windows, a tree, a pole) raised by the elevation at the body's first
-    such part, so that the body stays whole."""
+def drape_step(terrain: Terrain) -> float:
+    """The piece size for ``terrain``: DRAPE_STEP_M, or less where its curvature would put a
+    piece more than FLAT_TOL_M off the ground."""
+    curv = terrain.curvature()
+    return DRAPE_STEP_M if curv <= 0 else min(DRAPE_STEP_M, math.sqrt(2 * FLAT_TOL_M / curv))
+
+
+def drape(scenery: list[list[Part]], terrain: Terrain, step: float | None = None) -> list[list[Part]]:
+    """The scenery on rolling ground: slabs cut into pieces that follow it (``step``: their size,
+    default :func:`drape_step`); every other part of a body (a building and its windows, a tree, a
+    pole) raised by the elevation at the body's first such part, so that the body stays whole."""
+    step = drape_step(terrain) if step is None else step
     out = []
     for body in scenery:
         anchor = next((p for p in body if not _is_slab(p)), None)
