@@ -22,7 +22,7 @@ import torch.nn.functional as F
 from PIL import Image
 
 from charm3r.model.pretrained import IMAGENET_MEAN, IMAGENET_STD, load_backbone_weights
-from charm3r.model.ses import CARLA_SCALES, SESBackbone, SESConv2d, basis_coefficients
+from charm3r.model.ses import CARLA_SCALES, SESBackbone, SESConv2d
 
 
 def main() -> None:
@@ -49,7 +49,7 @@ def main() -> None:
             w = kernels[name].double()
             m = (basis.shape[-1] - w.shape[-1]) // 2
             target = F.pad(w, (m, m, m, m))
-            fit = torch.einsum("oif,fyx->oiyx", basis_coefficients(w, basis), basis)
+            fit = torch.einsum("oif,fyx->oiyx", ses.weight.detach().double(), basis)  # the transfer's fit
             residuals.append(((fit - target).norm() / target.norm()).item())
             print(f"{name}: {tuple(w.shape)}, relative residual {residuals[-1]:.3f}")
     print(f"median relative residual over {len(residuals)} kernels: {np.median(residuals):.2f}")

@@ -20,7 +20,8 @@ def _cmd_generate(args) -> int:
                          train_frames_per_scene=args.frames_per_scene,
                          val_frames_per_scene=args.val_frames_per_scene or args.frames_per_scene,
                          frame_step_m=args.frame_step, terrain_m=args.terrain,
-                         terrain_wavelength_m=parse_range(args.terrain_wavelength, "--terrain-wavelength"))
+                         **({} if args.terrain_wavelength is None else
+                            {"terrain_wavelength_m": parse_range(args.terrain_wavelength, "--terrain-wavelength")}))
     shard = parse_shard(args.shard)
     print(f"rendering {estimate_frames(cfg)} frames ({cfg.train_scenes} train scenes x "
           f"{cfg.train_frames_per_scene} frames + {cfg.val_scenes} val scenes x {cfg.val_frames_per_scene}, "
@@ -337,7 +338,7 @@ def _add_generate(sub) -> None:
     g.add_argument("--terrain", type=float, default=0.0, metavar="M",
                    help="rolling ground: per-scene elevation amplitude drawn in [0, M] m, wavelength 120 to 240 m "
                         "(default 0: flat, the study's streets)")
-    g.add_argument("--terrain-wavelength", default="120,240", metavar="LOW,HIGH",
+    g.add_argument("--terrain-wavelength", default=None, metavar="LOW,HIGH",
                    help="with --terrain: the wavelength range in metres (default 120,240)")
     g.add_argument("--frames-per-scene", type=int, default=1, metavar="N",
                    help="camera poses per scene, --frame-step apart along the ego lane, each rendered at "

@@ -17,6 +17,7 @@ from pathlib import Path
 
 from .._io import atomic_write_bytes, atomic_write_text
 from ..errors import ConfigError
+from ..synth.terrain import DEFAULT_WAVELENGTH_M
 from .recipe import _tested, _write_csv, row_of
 
 CARD_HEIGHTS = (-27, 0, 30)
@@ -55,7 +56,8 @@ def generate_command(data_root) -> str | None:
             + (f" --pitch-jitter {g['pitch_jitter_deg']}" if g.get("pitch_jitter_deg") else "")
             + (f" --terrain {g['terrain_m']}" if g.get("terrain_m") else "")
             + (f" --terrain-wavelength {','.join(str(v) for v in g['terrain_wavelength_m'])}"
-               if g.get("terrain_m") and g.get("terrain_wavelength_m", [120.0, 240.0]) != [120.0, 240.0] else ""))
+               if g.get("terrain_m") and tuple(g.get("terrain_wavelength_m", DEFAULT_WAVELENGTH_M)) != DEFAULT_WAVELENGTH_M
+               else ""))
 
 
 def ship_model(checkpoint, out, *, data_root, command: str, title: str, heights=CARD_HEIGHTS,

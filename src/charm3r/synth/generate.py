@@ -28,6 +28,7 @@ from ..data.kitti import calib_from_camera, write_calib, write_label
 from ..errors import ConfigError
 from ..geometry import INCH_M, PAPER_DH_INCHES, Camera, dh_inches_to_m
 from .presets import PRESETS, RenderPreset
+from .terrain import DEFAULT_WAVELENGTH_M
 
 SPLIT_CODES = {"train": 0, "val": 1}
 SPLIT_STYLES = {"train": "train", "val": "val"}
@@ -85,7 +86,7 @@ class GenerateConfig:
     val_frames_per_scene: int = 1
     frame_step_m: float = 3.0
     terrain_m: float = 0.0
-    terrain_wavelength_m: tuple[float, float] = (120.0, 240.0)
+    terrain_wavelength_m: tuple[float, float] = DEFAULT_WAVELENGTH_M
 
     def __post_init__(self):
         for name in ("train_frames_per_scene", "val_frames_per_scene"):

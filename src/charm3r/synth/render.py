@@ -63,10 +63,10 @@ def _world_to_level_matrix(cam_height_m: float, pose=ORIGIN_POSE, terrain=None) 
     return M @ local
 
 
-def world_to_level(points_world, cam_height_m: float, pose=ORIGIN_POSE, terrain=None):
+def world_to_level(points_world, cam_height_m: float, pose=ORIGIN_POSE):
     """Scene world points ``(..., 3)`` in the level camera frame of a camera at ``pose``."""
     p = np.asarray(points_world, dtype=np.float64)
-    M = _world_to_level_matrix(cam_height_m, pose, terrain)
+    M = _world_to_level_matrix(cam_height_m, pose)
     return p @ M[:3, :3].T + M[:3, 3]
 
 
@@ -212,10 +212,11 @@ class Renderer:
             pb.resetSimulation(physicsClientId=c)
         for parts in scene.scenery:
             spawn(self.main, parts)
-        ground = [self._ground_pose(scene, o) for o in scene.objects]
-        self.main_ids = [spawn(self.main, o.parts, o.xy, o.yaw, z, tilt) for o, (z, tilt) in zip(scene.objects, ground)]
+        self.ground = [self._ground_pose(scene, o) for o in scene.objects]  # each road user's (z, tilt)
+        self.main_ids = [spawn(self.main, o.parts, o.xy, o.yaw, z, tilt)
+                         for o, (z, tilt) in zip(scene.objects, self.ground)]
         self.solo_ids = [spawn(self.solo, o.parts, o.xy, o.yaw, PARKED_Z + z, tilt)
-                         for o, (z, tilt) in zip(scene.objects, ground)]
+                         for o, (z, tilt) in zip(scene.objects, self.ground)]
         self.solo_parked = [pb.getBasePositionAndOrientation(b, physicsClientId=self.solo)
                             for b in self.solo_ids]
         self.scene = scene
@@ -273,24 +274,26 @@ class Renderer:
                 ids.append(self.main_ids[i])
         return Frame(image=np.ascontiguousarray(rgb), segmentation=seg, objects=objects, body_ids=ids)
 
-    def _label(self, i, obj, camera: Camera, visible_px: int) -> Object3D | None:
+    def _placed(self, i, obj, camera: Camera):
+        """Road user ``i``'s bottom centre in the level frame, its heading ry and its box corners
+        ``(1, 8, 3)`` in the camera frame."""
         h, w, l = obj.dims_hwl
-        dims = np.array([h, w, l])
-        terrain = self.scene.terrain
-        z, tilt = self._ground_pose(self.scene, obj)
-        loc_level = world_to_level(np.array([obj.xy[0], obj.xy[1], z]), camera.cam_height_m, self.pose, terrain)
-        if terrain is None:
+        z, tilt = self.ground[i]
+        if tilt is None:
+            loc = world_to_level(np.array([obj.xy[0], obj.xy[1], z]), camera.cam_height_m, self.pose)
             ry = float(wrap_angle(-(obj.yaw - self.pose[2])))
-        else:  # the heading in the camera's frame; the slope's tilt of the box is not labelled (as in KITTI)
-            heading = _world_to_level_matrix(camera.cam_height_m, self.pose, terrain)[:3, :3] @ (
-                tilt @ [math.cos(obj.yaw), math.sin(obj.yaw), 0.0])
-            ry = float(wrap_angle(math.atan2(-heading[2], heading[0])))
-        if terrain is None:
-            corners_cam = box3d_corners(loc_level[None], dims[None], np.array([ry])) @ camera.R.T
-        else:  # the 2D box is that of the object as it stands, tilted with the slope
-            local = np.array([[sx * l / 2, sy * w / 2, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (0.0, h)])
-            world = local @ (tilt @ euler_matrix((0.0, 0.0, obj.yaw))).T + [obj.xy[0], obj.xy[1], z]
-            corners_cam = world_to_level(world, camera.cam_height_m, self.pose, terrain)[None] @ camera.R.T
+            return loc, ry, box3d_corners(loc[None], np.array([[h, w, l]]), np.array([ry])) @ camera.R.T
+        M = _world_to_level_matrix(camera.cam_height_m, self.pose, self.scene.terrain)
+        axes = M[:3, :3] @ tilt @ euler_matrix((0.0, 0.0, obj.yaw))  # the body's axes in the level frame
+        loc = M[:3, :3] @ [obj.xy[0], obj.xy[1], z] + M[:3, 3]
+        # the heading alone is labelled (as in KITTI); the 2D box is that of the box as it stands, tilted
+        ry = float(wrap_angle(math.atan2(-axes[2, 0], axes[0, 0])))
+        local = np.array([[sx * l / 2, sy * w / 2, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (0.0, h)])
+        return loc, ry, (local @ axes.T + loc)[None] @ camera.R.T
+
+    def _label(self, i, obj, camera: Camera, visible_px: int) -> Object3D | None:
+        dims = np.array(obj.dims_hwl)
+        loc_level, ry, corners_cam = self._placed(i, obj, camera)
         loc_cam = camera.R @ loc_level
         if loc_cam[2] < MIN_DEPTH_M:
             return None

@@ -14,7 +14,7 @@ import numpy as np
 
 from .objects import make_car, make_cyclist, make_pedestrian
 from .parts import Part, Scene, SceneObject, footprints_overlap
-from .terrain import drape, draw_terrain
+from .terrain import DEFAULT_WAVELENGTH_M, drape, draw_terrain
 
 
 @dataclass(frozen=True)
@@ -320,7 +320,7 @@ class SceneBuilder:
 
 def build_scene(style: str, seed_seq: np.random.SeedSequence, *, pitch_jitter_deg: float = 0.0,
                 frames: int = 1, frame_step_m: float = 3.0, terrain_m: float = 0.0,
-                terrain_wavelength_m=(120.0, 240.0)) -> Scene:
+                terrain_wavelength_m=DEFAULT_WAVELENGTH_M) -> Scene:
     """The scene of one seed. ``pitch_jitter_deg`` draws a camera pitch in +-that many degrees;
     ``frames`` camera poses ``frame_step_m`` apart along the ego lane (one: the origin only, the
     scene then identical to what earlier versions built from the seed); ``terrain_m`` > 0 lays it

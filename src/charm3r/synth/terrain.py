@@ -24,6 +24,8 @@ import numpy as np
 
 from .parts import Part, euler_from_matrix, euler_matrix
 
+# the wavelengths (low, high) drawn unless ``--terrain-wavelength`` says otherwise
+DEFAULT_WAVELENGTH_M = (120.0, 240.0)
 # draped slabs are cut so that each side of a piece spans at most this in world Y (the piece at
 # most twice this), which keeps a flat piece within e'' STEP^2 / 2 of the ground: 11 mm at the
 # largest amplitude over the default shortest wave (2 m over 120 m), 5.5 mm at 1 m
@@ -77,7 +79,7 @@ class Terrain:
         return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
 
 
-def draw_terrain(rng: np.random.Generator, amplitude_m: float, wavelength_m=(120.0, 240.0)) -> Terrain:
+def draw_terrain(rng: np.random.Generator, amplitude_m: float, wavelength_m=DEFAULT_WAVELENGTH_M) -> Terrain:
     """A random rolling ground of amplitude up to ``amplitude_m`` and a wavelength drawn in
     ``wavelength_m`` (low, high)."""
     return Terrain(amplitude_m=float(rng.uniform(0.0, amplitude_m)), wavelength_m=float(rng.uniform(*wavelength_m)),
