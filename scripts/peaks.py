@@ -1,0 +1,81 @@
+"""The Car peaks of models tested at several heights: the detection score's two factors, and the
+ground branch's bottom-centre row against the ground truth's (README, "What the misses come from").
+
+A detection's score is its heatmap peak (``score2d``) times ``exp(-sigma)``, sigma the predicted
+depth's standard deviation (:meth:`charm3r.model.Detector.detect_dense`). For the Car peaks whose
+heatmap is at least ``--min-heatmap`` on a validation split, prints how many there are and the mean
+of each factor, so that a fall in the score can be put on one of them. For fused models it also
+matches those peaks to the ground-truth Cars (2D IoU >= 0.7) and prints the median of
+``v_b - v_gt`` (px: the model's bottom-centre row, the ground branch's pixel, less the projected
+ground-truth bottom centre's; positive is lower in the image) and of ``z_ground / z_gt - 1``.
+
+    .venv/bin/python scripts/peaks.py source_humps=runs/why/source-humps/model.pt \\
+        charm3r_humps=runs/why/charm3r-humps/model.pt --data data/study --heights=-27,0,30
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+from torchvision.ops import box_iou
+
+from charm3r.data import MultiHeightDataset
+from charm3r.data.kitti import DETECTION_CLASSES
+from charm3r.engine.inference import predict_samples
+from charm3r.errors import ConfigError
+from charm3r.geometry import project_points
+from charm3r.train.loop import model_from_checkpoint
+
+CAR = DETECTION_CLASSES.index("Car")
+MATCH_IOU = 0.7
+
+
+def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh) -> None:
+    """Append ``v_b - v_gt`` and ``z_ground / z_gt - 1`` of the kept peaks matched to a GT Car."""
+    h, w = sample.image.shape[:2]
+    if (w, h) != tuple(input_wh):  # the detections' pixels are the model input's
+        raise ConfigError(f"{sample.image_path}: {w}x{h} is not the model's input size {input_wh[0]}x{input_wh[1]}")
+    cars = [o for o in sample.objects if o.cls == "Car"]
+    if not cars or not keep.any():
+        return
+    iou = box_iou(det["box2d"][keep], torch.tensor(np.array([o.box2d for o in cars]), dtype=torch.float32))
+    best, j = iou.max(1)
+    for i in torch.nonzero(best >= MATCH_IOU).flatten().tolist():
+        o = cars[j[i]]
+        rows.append(float(det["v_b"][keep][i]) - project_points(np.asarray(o.location, np.float64), sample.camera.K)[1])
+        depths.append(float(det["z_ground"][keep][i]) / o.location[2] - 1)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
+    ap.add_argument("--data", default="data/study")
+    ap.add_argument("--heights", default="-27,0,30", help="inches, comma-separated (--heights=-27,0,30)")
+    ap.add_argument("--min-heatmap", type=float, default=0.3)
+    args = ap.parse_args()
+    print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for pair in args.models:
+        name, sep, ckpt = pair.partition("=")
+        if not sep:
+            raise ConfigError(f"expected NAME=CHECKPOINT, got {pair!r}")
+        model, cfg = model_from_checkpoint(ckpt)
+        fused = cfg.model.depth_mode != "regress"
+        for h in (int(v) for v in args.heights.split(",")):
+            ds = MultiHeightDataset(args.data, split="val", dh_inches=h)
+            heat, conf, rows, depths = [], [], [], []
+            for s, _, det in predict_samples(model, (ds[i] for i in range(len(ds))), input_wh=cfg.data.input_wh,
+                                             score_threshold=0.0, extras=True):
+                keep = (det["cls"] == CAR) & (det["score2d"] >= args.min_heatmap)
+                heat += det["score2d"][keep].tolist()
+                conf += (det["score"][keep] / det["score2d"][keep]).tolist()
+                if fused:
+                    _ground_rows(s, det, keep, rows, depths, cfg.data.input_wh)
+            ground = (f"{len(rows)} | {np.median(rows):+.2f} | {np.median(depths):+.3f}" if rows else "- | - | -")
+            print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
