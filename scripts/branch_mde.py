@@ -13,14 +13,17 @@ detections the test kept (score >= the config's threshold): how many, how many a
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import re
 from pathlib import Path
 
 from charm3r.data import read_label
 from charm3r.errors import ConfigError
+from charm3r.eval.metrics import depth_errors
 
-MDE_FLOOR = 0.2  # study_why and the MDE match detections at this score and above
+# the MDE (and study_why) match detections at this score and above
+MDE_FLOOR = inspect.signature(depth_errors).parameters["min_score"].default
 
 
 def _fmt(x: float | None) -> str:

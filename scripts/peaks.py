@@ -26,6 +26,7 @@ from charm3r.data.kitti import DETECTION_CLASSES
 from charm3r.engine.inference import predict_samples
 from charm3r.errors import ConfigError
 from charm3r.geometry import project_points
+from charm3r.study.recipe import parse_named
 from charm3r.train.loop import model_from_checkpoint
 
 CAR = DETECTION_CLASSES.index("Car")
@@ -40,12 +41,13 @@ def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh) -> None:
     cars = [o for o in sample.objects if o.cls == "Car"]
     if not cars or not keep.any():
         return
+    v_b, z_ground = det["v_b"][keep], det["z_ground"][keep]
     iou = box_iou(det["box2d"][keep], torch.tensor(np.array([o.box2d for o in cars]), dtype=torch.float32))
     best, j = iou.max(1)
     for i in torch.nonzero(best >= MATCH_IOU).flatten().tolist():
         o = cars[j[i]]
-        rows.append(float(det["v_b"][keep][i]) - project_points(np.asarray(o.location, np.float64), sample.camera.K)[1])
-        depths.append(float(det["z_ground"][keep][i]) / o.location[2] - 1)
+        rows.append(float(v_b[i]) - project_points(np.asarray(o.location, np.float64), sample.camera.K)[1])
+        depths.append(float(z_ground[i]) / o.location[2] - 1)
 
 
 def main() -> None:
@@ -57,10 +59,7 @@ def main() -> None:
     args = ap.parse_args()
     print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |\n"
           "| --- | --- | --- | --- | --- | --- | --- | --- |")
-    for pair in args.models:
-        name, sep, ckpt = pair.partition("=")
-        if not sep:
-            raise ConfigError(f"expected NAME=CHECKPOINT, got {pair!r}")
+    for name, ckpt in parse_named(args.models):
         model, cfg = model_from_checkpoint(ckpt)
         fused = cfg.model.depth_mode != "regress"
         for h in (int(v) for v in args.heights.split(",")):
