@@ -107,7 +107,7 @@ part() {
 
 # park / unpark: a training in progress between machines. One DEVIANT model trains longer than a
 # session here, and a new machine comes without runs/, so `scripts/study.sh park` (the sweep stopped
-# first: kill -INT, which adds the killed training's time to timings.json) copies each unfinished
+# first: kill -TERM, which adds the killed training's time to timings.json) copies each unfinished
 # run's resume state (last.pt: weights, Adam's moments, sampler position; log.csv; config.yaml) and
 # the run's timings.json to parked/ for git, and the tested models' metrics to docs/results/study/tests/.
 # The next machine's `scripts/study.sh` puts them back before anything else (`scripts/study.sh unpark`

@@ -3,9 +3,11 @@
 import csv
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -143,6 +145,44 @@ def test_a_parent_whose_first_rate_is_noise():
 def _rows(path):
     with open(path, newline="") as f:
         return [{k: v for k, v in r.items() if k != "images_per_s"} for r in csv.DictReader(f)]
+
+
+def _wait_for(cond, proc, what, timeout=180.0):
+    deadline = time.monotonic() + timeout
+    while not cond():
+        assert proc.poll() is None, f"ended before {what}: {proc.communicate()[1]}"
+        assert time.monotonic() < deadline, f"no {what} in {timeout:.0f} s"
+        time.sleep(0.1)
+
+
+def test_kill_stops_a_background_training_as_ctrl_c_does(small_dataset, tmp_path):
+    """A job started as ``nohup charm3r train ... &`` inherits SIGINT ignored; ``kill PID`` (SIGTERM)
+    still ends it as Ctrl-C would: exit 130, the resume hint, the last checkpoint loadable, no model."""
+    from charm3r.train.loop import load_checkpoint
+
+    run = tmp_path / "run"
+    cmd = [Path(sys.executable).with_name("charm3r"), "train", REPO / "configs" / "cpu.yaml", "--out", run, "--quiet"]
+    for item in tiny_overrides(small_dataset[0], **{"optim.epochs": 100000}):
+        cmd += ["--set", item]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        log = run / "log.csv"
+        rows = lambda: len(log.read_text().splitlines()) if log.is_file() else 0  # noqa: E731
+        _wait_for(lambda: rows() >= 2, proc, "first logged step")
+        seen = rows()
+        proc.send_signal(signal.SIGINT)  # ignored, as the shell meant: the run goes on
+        _wait_for(lambda: rows() > seen, proc, "step after SIGINT")
+        proc.send_signal(signal.SIGTERM)
+        err = proc.communicate(timeout=120)[1]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted; run the same command again to resume" in err
+    assert not (run / "model.pt").exists()
+    last = load_checkpoint(run / "last.pt")
+    assert last["epoch"] + last["step_in_epoch"] >= 1 and "optimizer" in last  # a resumable state
 
 
 def test_interrupted_and_resumed_run_gives_the_same_weights(small_dataset, tmp_path):

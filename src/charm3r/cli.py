@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
 from pathlib import Path
 
 from .errors import Charm3rError
@@ -576,6 +579,27 @@ OUTPUTS = {"generate": {"out": "folder"}, "show": {"out": "file"}, "evaluate": {
            "calibrate-height": {"out": "file"}}
 
 
+def _raise_interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts():
+    """While a command runs, SIGTERM (``kill PID``, a scheduler's stop) ends it as Ctrl-C does: a
+    KeyboardInterrupt, so that a long job keeps what it has (a sweep adds the stretch's training time
+    to ``timings.json``) and says how to resume. SIGINT keeps its inherited disposition: a job started
+    in the background (``nohup ... &``) has it ignored, as POSIX shells intend, so ``kill -TERM`` is the
+    way to stop one. The old handler comes back afterwards, for a program that calls :func:`main`."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def main(argv: list[str] | None = None) -> int:
     from ._io import check_output_path
 
@@ -588,7 +612,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, kind in OUTPUTS.get(args.command, {}).items():
             if getattr(args, name, None) is not None:
                 check_output_path(getattr(args, name), kind=kind, name="--" + name)
-        return args.func(args)
+        with _sigterm_interrupts():
+            return args.func(args)
     except Charm3rError as exc:
         print(f"charm3r {args.command}: error: {exc}", file=sys.stderr)
         return 2
