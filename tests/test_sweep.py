@@ -239,3 +239,40 @@ def test_cpu_era_studies_share_one_frozen_training():
             assert (cfg.optim.epochs, tuple(cfg.optim.lr_steps), cfg.data.root) == (35, (28, 32), "data/cpu")
             assert seen.setdefault(m.name, cfg.to_dict()) == cfg.to_dict(), (name, m.name)
     assert {"source-s0", "charm3r-s0", "ground-s0", "learned-s0", "source-s1", "deviant-s0"} <= set(seen)
+
+
+def test_a_test_made_before_the_split_grew_is_made_again(small_dataset, tmp_path, monkeypatch):
+    """Rendering more validation scenes into the study's folder makes the cached tests stale: the
+    sweep tests the model again on the whole split (without training it again) and reports that."""
+    import json
+    import shutil
+    from dataclasses import replace
+
+    from charm3r.study.sweep import split_sizes
+    from charm3r.synth import generate
+
+    root, gen = small_dataset
+    data = tmp_path / "data"
+    shutil.copytree(root, data)
+    study = write_study(tmp_path / "s.yaml", data, ("source",))
+    out = run_sweep(study, tmp_path / "run", device="cpu", progress=False)
+    metrics = out / "tests" / "source-s0" / "height0" / "metrics.json"
+    assert json.loads(metrics.read_text())["frames"] == gen.val_scenes
+    before = (out / "results.csv").read_text()
+
+    def no_training(*args, **kw):
+        raise AssertionError("the model was trained again")
+
+    calls = []
+    real_eval = testing.evaluate_checkpoint
+    monkeypatch.setattr(train_pkg, "train", no_training)
+    monkeypatch.setattr(testing, "evaluate_checkpoint", lambda *a, **kw: calls.append(a[2]) or real_eval(*a, **kw))
+    run_sweep(study, out, device="cpu", progress=False)
+    assert calls == [] and (out / "results.csv").read_text() == before  # the same split: nothing to do
+    generate(data, replace(gen, val_scenes=gen.val_scenes + 2), workers=1, progress=False)
+    assert split_sizes(data) == {h: gen.val_scenes + 2 for h in gen.val_heights}
+    run_sweep(study, out, device="cpu", progress=False)
+    assert calls == [-27, 0, 30]
+    for h in (-27, 0, 30):
+        doc = json.loads((out / "tests" / "source-s0" / f"height{h}" / "metrics.json").read_text())
+        assert doc["frames"] == gen.val_scenes + 2

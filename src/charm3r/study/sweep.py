@@ -16,7 +16,8 @@ A study file::
 The run folder holds ``models/<method>-s<seed>[-h<dh>]/`` (training runs, resumable; ``--models DIR``
 puts them elsewhere, so that a second study reuses a first one's models),
 ``tests/<model>/height<dh>/metrics.json`` and the report. Work already done is skipped, so a killed
-sweep started again resumes; the report is rebuilt from the metrics files alone, in a fixed order,
+sweep started again resumes (a test counts as done while it covers the whole validation split: one
+made before more scenes were rendered into the folder is made again); the report is rebuilt from the metrics files alone, in a fixed order,
 so it does not depend on how many times the sweep was interrupted.
 
 A long study runs in parts: ``--only source,charm3r --seeds 0`` trains and tests those models
@@ -304,8 +305,35 @@ def select(models: list[Model], only=None, seeds=None, *, source: str = "study")
     return [m for m in models if m in chosen or m.name in needed]
 
 
-def tested(out: Path, m: Model) -> bool:
-    return all((out / "tests" / m.name / f"height{h}" / "metrics.json").is_file() for h in m.test_heights)
+def split_sizes(data_root) -> dict[int, int]:
+    """The validation split's frame count at each height of ``data_root`` (none where the data is not
+    here): what a complete test counts, so that a test made before the split grew is made again."""
+    from ..data import MultiHeightDataset
+    from ..errors import DataFormatError
+
+    sizes = {}
+    for h in available_heights(data_root):
+        try:
+            sizes[h] = len(MultiHeightDataset(data_root, split="val", dh_inches=h))
+        except DataFormatError:  # a height rendered for training only
+            continue
+    return sizes
+
+
+def _tested_at(out: Path, m: Model, h: int, sizes: dict[int, int] | None) -> bool:
+    path = out / "tests" / m.name / f"height{h}" / "metrics.json"
+    if not path.is_file():
+        return False
+    if not sizes or h not in sizes:
+        return True
+    frames = json.loads(path.read_text()).get("frames")
+    return frames is None or frames == sizes[h]
+
+
+def tested(out: Path, m: Model, sizes: dict[int, int] | None = None) -> bool:
+    """Whether ``m`` has its metrics at all its heights; with ``sizes`` (:func:`split_sizes`), each
+    on the whole validation split as it is now."""
+    return all(_tested_at(out, m, h, sizes) for h in m.test_heights)
 
 
 def _add_time(out: Path, name: str, key: str, seconds: float) -> None:
@@ -371,7 +399,7 @@ def _ready_model(m: Model, study: Study, out: Path, trained: Path, h_src, *, ste
 
 
 def _test_model(m: Model, study: Study, out: Path, trained: Path, prepared, *, device: str,
-                progress: bool) -> None:
+                progress: bool, sizes: dict[int, int]) -> None:
     """Test ``m`` at each of its heights that has no metrics yet (its checkpoints read once)."""
     import time
 
@@ -380,9 +408,14 @@ def _test_model(m: Model, study: Study, out: Path, trained: Path, prepared, *, d
 
     warp, merge, loaded = prepared
     ckpt = trained / m.trained / "model.pt"
-    todo = [h for h in m.test_heights if not (out / "tests" / m.name / f"height{h}" / "metrics.json").is_file()]
+    todo = [h for h in m.test_heights if not _tested_at(out, m, h, sizes)]
     if not todo:
         return
+    for h in todo:
+        old = out / "tests" / m.name / f"height{h}" / "metrics.json"
+        if old.is_file():
+            log.warning("%s at %+d in was tested on %d frames; the split has %d now: testing it again",
+                        m.name, h, json.loads(old.read_text())["frames"], sizes[h])
     model, cfg = train_pkg.model_from_checkpoint(ckpt, device=train_pkg.resolve_device(device), loaded=loaded)
     other = train_pkg.model_from_checkpoint(merge, device=model.mean_sizes.device)[0] if merge else None
     for h in todo:
@@ -414,14 +447,15 @@ def run_sweep(study_path, out_dir=None, *, models_dir=None, device: str = "auto"
     atomic_write_text(out / "study.yaml", Path(study_path).read_text())
     # a model tested at all its heights is not trained again (its checkpoint may be gone with the
     # machine while its metrics came back from git) unless a model still to test reads its weights
-    wanted = {n for m in models if not tested(out, m) for n in (m.trained, m.merge) if n}
+    sizes = split_sizes(study.data)
+    wanted = {n for m in models if not tested(out, m, sizes) for n in (m.trained, m.merge) if n}
     for i, m in enumerate(models, 1):
-        if not (trained / m.trained / "model.pt").is_file() and m.name not in wanted and tested(out, m):
+        if not (trained / m.trained / "model.pt").is_file() and m.name not in wanted and tested(out, m, sizes):
             continue
         prepared = _ready_model(m, study, out, trained, h_src, step=f"{i}/{len(models)}", device=device,
                                 progress=progress)
-        _test_model(m, study, out, trained, prepared, device=device, progress=progress)
-    done = [m for m in every if tested(out, m)]
+        _test_model(m, study, out, trained, prepared, device=device, progress=progress, sizes=sizes)
+    done = [m for m in every if tested(out, m, sizes)]
     if len(done) < len(every):
         log.info("report on %d of the study's %d models (%s not yet tested)", len(done), len(every),
                  ", ".join(m.name for m in every if m not in done))
