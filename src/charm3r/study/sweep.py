@@ -17,8 +17,9 @@ The run folder holds ``models/<method>-s<seed>[-h<dh>]/`` (training runs, resuma
 puts them elsewhere, so that a second study reuses a first one's models),
 ``tests/<model>/height<dh>/metrics.json`` and the report. Work already done is skipped, so a killed
 sweep started again resumes (a test counts as done while it covers the whole validation split: one
-made before more scenes were rendered into the folder is made again); the report is rebuilt from the metrics files alone, in a fixed order,
-so it does not depend on how many times the sweep was interrupted.
+made before more scenes were rendered into the folder is made again); the report is rebuilt from
+the metrics files alone, in a fixed order, so it does not depend on how many times the sweep was
+interrupted.
 
 A long study runs in parts: ``--only source,charm3r --seeds 0`` trains and tests those models
 alone, and the report covers every model of the study whose tests are all there; a study's
