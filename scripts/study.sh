@@ -17,17 +17,35 @@ DOCS=docs/results/study
 
 report() {
   mkdir -p $DOCS
-  for f in results.csv table.md by_height.md ablation.md error_analysis.md timings.json mde.png ap3d_50.png \
+  for f in results.csv table.md by_height.md ablation.md error_analysis.md mde.png ap3d_50.png \
            ap3d_70.png ap_by_distance.png ap_by_iou.png qualitative_h30.png; do
     [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
   done
+  save_timings $OUT $DOCS
   if [ -d runs/study-ablation ]; then  # the ablations' own report files
     mkdir -p $DOCS/ablation
-    for f in results.csv ablation.md timings.json; do
+    for f in results.csv ablation.md; do
       [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
     done
+    save_timings runs/study-ablation $DOCS/ablation
   fi
   return 0
+}
+
+# save_timings RUN DOCS: the run's timings.json into git, but part 1's testing times as git has them:
+# every new machine tests part 1's models again (restore), which says nothing of the part's own time
+save_timings() {
+  [ -f $1/timings.json ] || return 0
+  $BIN/python - "$1/timings.json" "$2/timings.json" <<'PY'
+import json, os, sys
+run = json.load(open(sys.argv[1]))
+old = json.load(open(sys.argv[2])) if os.path.isfile(sys.argv[2]) else {}
+for name in ("source-s0", "charm3r-s0"):
+    if "test_s" in old.get(name, {}):
+        run.setdefault(name, {})["test_s"] = old[name]["test_s"]
+open(sys.argv[2] + ".tmp", "w").write(json.dumps(dict(sorted(run.items())), indent=2) + "\n")
+os.replace(sys.argv[2] + ".tmp", sys.argv[2])
+PY
 }
 
 # each tested model's metrics.json between the run and docs/ (scripts/copy_metrics.sh); part 1's two
