@@ -133,6 +133,10 @@ part() {
 PARKED=parked
 park() {
   local run rel
+  if pgrep -f "charm3r sweep $STUDY" > /dev/null; then  # its last.pt and log.csv would not be one step's
+    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: kill -TERM -PGID" >&2
+    exit 1
+  fi
   rm -rf $PARKED
   for run in $OUT/models/* runs/study-ablation/models/*; do
     [ -f $run/last.pt ] && [ ! -f $run/model.pt ] || continue
