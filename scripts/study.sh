@@ -125,7 +125,7 @@ part() {
 
 # park / unpark: a training in progress between machines. One DEVIANT model trains longer than a
 # session here, and a new machine comes without runs/, so `scripts/study.sh park` (the sweep stopped
-# first: kill -TERM, which adds the killed training's time to timings.json) copies each unfinished
+# first: SIGTERM to its main process, which adds the killed training's time to timings.json) copies each unfinished
 # run's resume state (last.pt: weights, Adam's moments, sampler position; log.csv; config.yaml) and
 # the run's timings.json to parked/ for git, and the tested models' metrics to docs/results/study/tests/.
 # The next machine's `scripts/study.sh` puts them back before anything else (`scripts/study.sh unpark`
@@ -134,7 +134,7 @@ PARKED=parked
 park() {
   local run rel
   if pgrep -f "charm3r sweep $STUDY" > /dev/null; then  # its last.pt and log.csv would not be one step's
-    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: kill -TERM -PGID" >&2
+    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: pkill -TERM -o -f 'charm3r sweep' (the main process; signalling its loader workers too ends it with their error)" >&2
     exit 1
   fi
   rm -rf $PARKED
