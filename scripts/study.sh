@@ -14,6 +14,7 @@ BIN=.venv/bin
 STUDY=configs/studies/recipe.yaml
 OUT=runs/study
 DOCS=docs/results/study
+PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine
 
 report() {
   mkdir -p $DOCS
@@ -36,11 +37,11 @@ report() {
 # every new machine tests part 1's models again (restore), which says nothing of the part's own time
 save_timings() {
   [ -f $1/timings.json ] || return 0
-  $BIN/python - "$1/timings.json" "$2/timings.json" <<'PY'
+  $BIN/python - "$1/timings.json" "$2/timings.json" $PART1 <<'PY'
 import json, os, sys
 run = json.load(open(sys.argv[1]))
 old = json.load(open(sys.argv[2])) if os.path.isfile(sys.argv[2]) else {}
-for name in ("source-s0", "charm3r-s0"):
+for name in sys.argv[3:]:
     if "test_s" in old.get(name, {}):
         run.setdefault(name, {})["test_s"] = old[name]["test_s"]
 open(sys.argv[2] + ".tmp", "w").write(json.dumps(dict(sorted(run.items())), indent=2) + "\n")
@@ -54,8 +55,8 @@ PY
 . scripts/copy_metrics.sh
 
 save_metrics() {  # the tested models' metrics.json into git, but part 1's (restored from models/)
-  copy_metrics $OUT $DOCS save source-s0 charm3r-s0
-  copy_metrics runs/study-ablation $DOCS/ablation save source-s0 charm3r-s0
+  copy_metrics $OUT $DOCS save $PART1
+  copy_metrics runs/study-ablation $DOCS/ablation save $PART1
 }
 
 restore() {
@@ -76,10 +77,10 @@ restore() {
 restore_timings() {
   [ ! -f $1/timings.json ] && [ -f $2/timings.json ] || return 0
   mkdir -p $1
-  $BIN/python - "$2/timings.json" "$1/timings.json" <<'PY'
+  $BIN/python - "$2/timings.json" "$1/timings.json"  $PART1 <<'PY'
 import json, sys
 doc = json.load(open(sys.argv[1]))
-keep = {name: {k: v for k, v in entry.items() if k != "test_s" or name not in ("source-s0", "charm3r-s0")}
+keep = {name: {k: v for k, v in entry.items() if k != "test_s" or name not in sys.argv[3:]}
         for name, entry in doc.items()}
 json.dump(dict(sorted((k, v) for k, v in keep.items() if v)), open(sys.argv[2], "w"))
 PY

@@ -321,8 +321,12 @@ def split_sizes(data_root) -> dict[int, int]:
     return sizes
 
 
+def _metrics(out: Path, m: Model, h: int) -> Path:
+    return out / "tests" / m.name / f"height{h}" / "metrics.json"
+
+
 def _tested_at(out: Path, m: Model, h: int, sizes: dict[int, int] | None) -> bool:
-    path = out / "tests" / m.name / f"height{h}" / "metrics.json"
+    path = _metrics(out, m, h)
     if not path.is_file():
         return False
     if not sizes or h not in sizes:
@@ -413,7 +417,7 @@ def _test_model(m: Model, study: Study, out: Path, trained: Path, prepared, *, d
     if not todo:
         return
     for h in todo:
-        old = out / "tests" / m.name / f"height{h}" / "metrics.json"
+        old = _metrics(out, m, h)
         if old.is_file():
             log.warning("%s at %+d in was tested on %d frames; the split has %d now: testing it again",
                         m.name, h, json.loads(old.read_text())["frames"], sizes[h])
@@ -473,7 +477,7 @@ def collect_results(out: Path, models: list[Model]) -> list[dict]:
     rows = []
     for m in models:
         for h in m.test_heights:
-            doc = json.loads((out / "tests" / m.name / f"height{h}" / "metrics.json").read_text())
+            doc = json.loads(_metrics(out, m, h).read_text())
             car = doc["car_moderate"]
             rows.append({"method": m.method, "seed": m.seed, "dh_inches": h,
                          **{k: f"{car[k]:.2f}" for k in ("ap3d_70", "ap3d_50", "apbev_70", "ap2d_70")},
@@ -501,7 +505,7 @@ def write_report(out: Path, study: Study, models: list[Model]) -> None:
     abl = [r for r in rows if r["method"] in report.ABLATION_NAMES]
     if any(r["method"] != "source" and r["method"] != "charm3r" for r in abl):
         atomic_write_text(out / "ablation.md", report.ablation_md(abl, heights))
-    docs = {(m.method, m.seed, h): out / "tests" / m.name / f"height{h}" / "metrics.json"
+    docs = {(m.method, m.seed, h): _metrics(out, m, h)
             for m in models for h in m.test_heights}
     counts: dict = {}
     for (method, _, h), path in docs.items():
