@@ -77,7 +77,7 @@ restore() {
 restore_timings() {
   [ ! -f $1/timings.json ] && [ -f $2/timings.json ] || return 0
   mkdir -p $1
-  $BIN/python - "$2/timings.json" "$1/timings.json"  $PART1 <<'PY'
+  $BIN/python - "$2/timings.json" "$1/timings.json" $PART1 <<'PY'
 import json, sys
 doc = json.load(open(sys.argv[1]))
 keep = {name: {k: v for k, v in entry.items() if k != "test_s" or name not in sys.argv[3:]}
