@@ -135,7 +135,7 @@ PARKED=parked
 park() {
   local run rel
   if pgrep -f "charm3r sweep $STUDY" > /dev/null; then  # its last.pt and log.csv would not be one step's
-    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: pkill -TERM -o -f 'charm3r sweep' (the main process; signalling its loader workers too ends it with their error)" >&2
+    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: pkill -TERM -f 'charm3r sweep'" >&2
     exit 1
   fi
   rm -rf $PARKED

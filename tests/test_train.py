@@ -155,16 +155,19 @@ def _wait_for(cond, proc, what, timeout=180.0):
         time.sleep(0.1)
 
 
-def test_kill_stops_a_background_training_as_ctrl_c_does(small_dataset, tmp_path):
+@pytest.mark.parametrize("workers,group", [(0, False), (2, True)], ids=["kill-PID", "kill-group-with-workers"])
+def test_kill_stops_a_background_training_as_ctrl_c_does(small_dataset, tmp_path, workers, group):
     """A job started as ``nohup charm3r train ... &`` inherits SIGINT ignored; ``kill PID`` (SIGTERM)
-    still ends it as Ctrl-C would: exit 130, the resume hint, the last checkpoint loadable, no model."""
+    still ends it as Ctrl-C would: exit 130, the resume hint, the last checkpoint loadable, no model.
+    ``kill -TERM -PGID`` reaches the data-loader workers too; they leave quietly, so the main process
+    still ends with the hint and not with PyTorch's "worker ... killed by signal" error."""
     from charm3r.train.loop import load_checkpoint
 
     run = tmp_path / "run"
     cmd = [Path(sys.executable).with_name("charm3r"), "train", REPO / "configs" / "cpu.yaml", "--out", run, "--quiet"]
-    for item in tiny_overrides(small_dataset[0], **{"optim.epochs": 100000}):
+    for item in tiny_overrides(small_dataset[0], **{"optim.epochs": 100000, "train.workers": workers}):
         cmd += ["--set", item]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=group,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         log = run / "log.csv"
@@ -173,7 +176,10 @@ def test_kill_stops_a_background_training_as_ctrl_c_does(small_dataset, tmp_path
         seen = rows()
         proc.send_signal(signal.SIGINT)  # ignored, as the shell meant: the run goes on
         _wait_for(lambda: rows() > seen, proc, "step after SIGINT")
-        proc.send_signal(signal.SIGTERM)
+        if group:
+            os.killpg(proc.pid, signal.SIGTERM)
+        else:
+            proc.send_signal(signal.SIGTERM)
         err = proc.communicate(timeout=120)[1]
     finally:
         if proc.poll() is None:

@@ -14,6 +14,7 @@ import io
 import logging
 import math
 import os
+import signal
 import statistics
 import time
 from dataclasses import dataclass
@@ -33,6 +34,15 @@ from .objective import TERMS, ConstantWeights, HierarchicalTaskWeights, gather_r
 
 CHECKPOINT_VERSION = 1
 log = logging.getLogger(__name__)
+
+
+def _leave_quietly_on_sigterm(worker_id: int) -> None:
+    """A data-loader worker that gets SIGTERM exits with status 0. PyTorch's own worker handler does
+    that only when the sender is its parent; from anyone else (``kill -TERM -PGID``, ``pkill``) the
+    worker dies of the signal and the main process, stopping for the same signal, would end with
+    "DataLoader worker ... killed by signal" in place of the resume hint. The main process is what
+    reports the stop; a worker has nothing to keep. The data order does not depend on this."""
+    signal.signal(signal.SIGTERM, lambda signum, frame: os._exit(0))
 
 
 @dataclass
@@ -288,7 +298,8 @@ class _Run:
                              start_step=self.step_in_epoch)
         loader = torch.utils.data.DataLoader(self.dataset, batch_size=cfg.optim.batch_size // dist.world,
                                              sampler=sampler, num_workers=cfg.train.workers,
-                                             pin_memory=self.dev.type == "cuda", drop_last=False)
+                                             pin_memory=self.dev.type == "cuda", drop_last=False,
+                                             worker_init_fn=_leave_quietly_on_sigterm)
         return loader if self.epoch < end_epoch else []
 
     def checkpoint(self) -> None:
