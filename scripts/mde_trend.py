@@ -15,33 +15,32 @@ zero, ``falling`` below, ``flat`` where it holds zero.
 from __future__ import annotations
 
 import argparse
-import re
 from pathlib import Path
 
 import numpy as np
 
 from charm3r._io import atomic_write_text
-from charm3r.data import read_label
+from charm3r.data import available_heights
 from charm3r.errors import ConfigError
+from charm3r.eval.io import load_label_dirs
 from charm3r.eval.metrics import depth_errors
 
 
 def frame_errors(label_dir: Path, pred_dir: Path) -> dict[str, np.ndarray]:
-    """The signed depth errors (m) of each frame's matched Car detections, by frame name."""
-    out = {}
-    for pred in sorted(pred_dir.glob("*.txt")):
-        label = label_dir / pred.name
-        if not label.is_file():
-            raise ConfigError(f"{pred}: no label {label}")
-        out[pred.stem] = depth_errors([read_label(label)], [read_label(pred)])[0]
-    if not out:
+    """The signed depth errors (m) of each frame's matched Car detections, by frame name: the
+    frames and files as the evaluator reads them (``eval.io.load_label_dirs``)."""
+    ids, gt, pred, missing = load_label_dirs(label_dir, pred_dir)
+    if missing == len(ids):
         raise ConfigError(f"{pred_dir}: no predictions (*.txt)")
-    return out
+    extra = sorted({p.name for p in pred_dir.glob("*.txt")} - {fid + ".txt" for fid in ids})
+    if extra:  # the evaluator would pass them over: the wrong --data, most likely
+        raise ConfigError(f"{pred_dir / extra[0]}: no label {label_dir / extra[0]}")
+    return {fid: depth_errors([g], [d])[0] for fid, g, d in zip(ids, gt, pred)}
 
 
 def tested_heights(runs: Path, method: str) -> list[int]:
     root = runs / "tests" / method
-    hs = sorted(int(re.sub(r"^height", "", p.name)) for p in root.glob("height*") if (p / "data").is_dir())
+    hs = [h for h in available_heights(root) if (root / f"height{h}" / "data").is_dir()]
     if not hs:
         raise ConfigError(f"{root}: no tested heights (height*/data)")
     return hs
@@ -65,18 +64,21 @@ def trend(runs: Path, data: Path, method: str, *, boot: int, seed: int):
         means = (weights @ total) / (weights @ count)
         full = total.sum(0) / count.sum(0)
     x = np.asarray(hs, float)
-    ok = count.sum(0) > 0
-    slopes = np.array([np.polyfit(x[ok & ~np.isnan(m)], m[ok & ~np.isnan(m)], 1)[0] for m in means])
+
+    def fit(m):  # the slope over the heights with matches
+        ok = ~np.isnan(m)
+        return float(np.polyfit(x[ok], m[ok], 1)[0])
+
     lo, hi = np.nanpercentile(means, [2.5, 97.5], axis=0)
     rows = [(h, int(count[:, k].sum()), full[k], lo[k], hi[k]) for k, h in enumerate(hs)]
-    slope = float(np.polyfit(x[ok], full[ok], 1)[0])
-    return rows, (slope, *np.percentile(slopes, [2.5, 97.5]))
+    return rows, (fit(full), *np.percentile([fit(m) for m in means], [2.5, 97.5]))
 
 
 def report(runs: Path, data: Path, methods: list[str], *, boot: int, seed: int) -> str:
-    lines = [f"# MDE over the camera heights, with 95 % scene-bootstrap intervals ({boot} draws)", "",
-             f"Tests: `{runs}/tests/NAME`; labels: `{data}`. `scripts/mde_trend.py`.", ""]
+    head = [f"# MDE over the camera heights, with 95 % scene-bootstrap intervals ({boot} draws)", "",
+            f"Tests: `{runs}/tests/NAME`; labels: `{data}`. `scripts/mde_trend.py`.", ""]
     summary = ["| model | slope, m per 10 in (95 %) | min n | trend |", "| --- | --- | --- | --- |"]
+    lines = []
     for m in methods:
         rows, (slope, slo, shi) = trend(runs, data, m, boot=boot, seed=seed)
         verdict = "rising" if slo > 0 else "falling" if shi < 0 else "flat (holds 0)"
@@ -84,7 +86,7 @@ def report(runs: Path, data: Path, methods: list[str], *, boot: int, seed: int) 
                        f"{min(r[1] for r in rows)} | {verdict} |")
         lines += [f"## {m}", "", "| dH (in) | n | MDE (m) | 95 % |", "| --- | --- | --- | --- |"]
         lines += [f"| {h:+d} | {n} | {v:+.3f} | {a:+.3f} .. {b:+.3f} |" for h, n, v, a, b in rows] + [""]
-    return "\n".join(lines[:4] + summary + [""] + lines[4:])
+    return "\n".join(head + summary + [""] + lines)
 
 
 def main() -> None:
