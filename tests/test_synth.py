@@ -153,8 +153,10 @@ def test_killed_generate_resumes_to_identical_files(tmp_path):
 def test_generate_cli_layout_and_read_back(tmp_path):
     out = tmp_path / "D"
     exe = Path(sys.executable).with_name("charm3r")
-    subprocess.run([str(exe), "generate", "--train-scenes", "20", "--val-scenes", "10", "--val-heights", "all",
-                    "--out", str(out), "--workers", "2", "--quiet"], check=True)
+    run = subprocess.run([str(exe), "generate", "--train-scenes", "20", "--val-scenes", "10", "--val-heights", "all",
+                          "--out", str(out), "--workers", "2", "--quiet"], check=True, capture_output=True, text=True)
+    # the pool's closing SIGTERM ends its workers quietly (it once printed a KeyboardInterrupt per worker)
+    assert "Traceback" not in run.stderr and "KeyboardInterrupt" not in run.stderr, run.stderr
     import json
 
     manifest = json.loads((out / "dataset.json").read_text())

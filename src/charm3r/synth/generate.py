@@ -16,6 +16,7 @@ import json
 import multiprocessing as mp
 import os
 import re
+import signal
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -207,6 +208,10 @@ _WORKER = {}
 def _worker_init(width, height, shadows):
     from .render import Renderer
 
+    # A forked worker inherits the CLI's SIGTERM-as-Ctrl-C handler; the pool ends its workers with
+    # SIGTERM when it closes, which would then print a KeyboardInterrupt traceback per worker. A frame
+    # is written to a temporary name and renamed, so a worker killed mid-frame loses nothing.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     _WORKER["renderer"] = Renderer(width, height, shadows=shadows)
 
 
