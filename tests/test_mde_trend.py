@@ -19,17 +19,17 @@ def _car(x1, z, score=None):
                     score=score)
 
 
-def _folders(tmp_path, error_of):
+def _folders(tmp_path, error_of, *, method="m", heights=(-10, 0, 10), scenes=2):
     """Two scenes, two cars each, at heights -10 / 0 / +10; a prediction's depth is off by
     ``error_of(dh, scene, car)``; a third prediction per frame scores below the MDE's 0.2 floor."""
     data, runs = tmp_path / "data", tmp_path / "runs"
-    for dh in (-10, 0, 10):
-        (data / f"height{dh}" / "validation" / "label").mkdir(parents=True)
-        (runs / "tests" / "m" / f"height{dh}" / "data").mkdir(parents=True)
-        for scene in range(2):
+    for dh in heights:
+        (data / f"height{dh}" / "validation" / "label").mkdir(parents=True, exist_ok=True)
+        (runs / "tests" / method / f"height{dh}" / "data").mkdir(parents=True)
+        for scene in range(scenes):
             name = f"{scene:06d}.txt"
             write_label(data / f"height{dh}" / "validation" / "label" / name, [_car(100, 10.0), _car(300, 20.0)])
-            write_label(runs / "tests" / "m" / f"height{dh}" / "data" / name,
+            write_label(runs / "tests" / method / f"height{dh}" / "data" / name,
                         [_car(100, 10.0 + error_of(dh, scene, 0), 0.9), _car(300, 20.0 + error_of(dh, scene, 1), 0.9),
                          _car(300, 25.0, 0.1)])
     return runs, data
@@ -63,3 +63,35 @@ def test_a_prediction_without_its_label_is_named(tmp_path):
     with pytest.raises(ConfigError, match="000001.txt: no label"):
         mde_trend.trend(runs, data, "m", boot=100, seed=0)
     np.testing.assert_equal(mde_trend.tested_heights(runs, "m"), [-10, 0, 10])
+
+
+def test_pooled_sets_add_their_scenes_at_the_heights_they_hold(tmp_path):
+    # set A: 2 scenes at -10 / 0 / +10, off by 0.02 m per inch; set B: 3 more scenes at -10 only,
+    # off by +1 m. At -10 the pooled MDE is (4 * -0.2 + 6 * 1.0) / 10 = +0.52 on n = 10; elsewhere A's
+    a = _folders(tmp_path / "a", lambda dh, scene, car: 0.02 * dh)
+    b = _folders(tmp_path / "b", lambda dh, scene, car: 1.0, heights=(-10,), scenes=3)
+    rows, _ = mde_trend.trend([a[0], b[0]], [a[1], b[1]], "m", boot=300, seed=0)
+    assert [(h, n) for h, n, *_ in rows] == [(-10, 10), (0, 4), (10, 4)]
+    assert rows[0][2] == pytest.approx(0.52, abs=1e-4) and rows[2][2] == pytest.approx(0.2, abs=1e-4)
+    # the bootstrap draws each set's scenes from that set, as many as it holds
+    w = mde_trend.draw_weights([2, 3], boot=50, seed=0)
+    assert (w[:, :2].sum(1) == 2).all() and (w[:, 2:].sum(1) == 3).all()
+    assert "(scenes pooled)" in mde_trend.report([a[0], b[0]], [a[1], b[1]], ["m"], boot=100, seed=0)
+
+
+def test_the_median_over_seeds_is_taken_per_height(tmp_path):
+    # three "seeds" off by 0.01 / 0.05 / 0.02 m per inch: the median curve is 0.02 m per inch exactly,
+    # and the median's n is the smallest count (seed s2 drops its second car everywhere)
+    runs = data = None
+    for name, a in (("s0", 0.01), ("s1", 0.05), ("s2", 0.02)):
+        runs, data = _folders(tmp_path, lambda dh, scene, car, a=a: a * dh, method=name)
+    for h in (-10, 0, 10):
+        for scene in range(2):
+            write_label(runs / "tests" / "s2" / f"height{h}" / "data" / f"{scene:06d}.txt", [_car(100, 10.0 + 0.02 * h, 0.9)])
+    rows, (slope, lo, hi) = mde_trend.median_trend(runs, data, ["s0", "s1", "s2"], boot=200, seed=0)
+    assert [(h, n) for h, n, *_ in rows] == [(-10, 2), (0, 2), (10, 2)]
+    for h, _, mde, a, b in rows:
+        assert mde == pytest.approx(0.02 * h, abs=1e-4) and a == pytest.approx(mde, abs=1e-4)
+    assert slope == pytest.approx(0.02, abs=1e-5) and lo == pytest.approx(0.02, abs=1e-5)
+    text = mde_trend.report(runs, data, [], boot=200, seed=0, medians={"g": ["s0", "s1", "s2"]})
+    assert "| g: median of s0, s1, s2 | +0.200 (+0.200 .. +0.200) | 2 | rising |" in text
