@@ -14,13 +14,13 @@ BIN=.venv/bin
 DOCS=docs/results/cpu-era
 STUDIES=(cpu ablation-cpu seeds-cpu)
 
-# The cpu-era tables were trained with train.amp's bfloat16 backbone and neck, on a CPU whose oneDNN
-# has bfloat16 kernels (AVX512-BF16 or AMX). Elsewhere training runs in float32 and cannot give them
-# byte for byte (README "Results: the cpu.yaml study": an AVX2 machine's Source differs by 8 AP).
-if ! $BIN/python -c "import sys, torch; from charm3r.train.loop import autocast_dtype
-sys.exit(autocast_dtype(torch.device('cpu')) != torch.bfloat16)"; then
-  echo "cpu_era.sh: this CPU has no oneDNN bfloat16 kernels (AVX512-BF16 or AMX), so training runs in float32," \
-       "not in the bfloat16 that made docs/results/{cpu,ablation-cpu,seeds-cpu}; no rebuild here" >&2
+# The cpu-era tables were trained with train.amp's bfloat16 backbone and neck, on a CPU with AMX (Intel;
+# README "Results: the cpu.yaml study"). Elsewhere the same code gives other weights and cannot give
+# them byte for byte: an AVX2 CPU trains in float32 (Source 8 AP off), and an AVX512-BF16 CPU without
+# AMX (an AMD EPYC, 21 December) trains in bfloat16 through other oneDNN kernels (Source 0.5 AP off).
+if ! grep -qw amx_bf16 /proc/cpuinfo 2>/dev/null; then
+  echo "cpu_era.sh: this CPU has no AMX (amx_bf16 in /proc/cpuinfo), the bfloat16 kernels that made" \
+       "docs/results/{cpu,ablation-cpu,seeds-cpu}; its training gives other weights, so no rebuild here" >&2
   exit 3
 fi
 
