@@ -11,7 +11,8 @@ from charm3r.eval.kitti_ap import within_difficulty
 from charm3r.eval.metrics import depth_errors
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-SHIPPED = ("source-cpu-s0", "charm3r-cpu-s0")
+SHIPPED = ("source-cpu-s0", "charm3r-cpu-s0")  # the study's models, run on fresh scenes below
+CARDED = SHIPPED + ("ground-cpu-s0",)  # every file of models/, each with its card
 HEIGHTS = (0, 30)
 
 
@@ -45,8 +46,8 @@ def predictions(fresh_scenes, tmp_path_factory):
 
 
 def test_every_model_in_models_has_its_card():
-    assert sorted(p.stem for p in MODELS.glob("*.pt")) == sorted(SHIPPED)
-    for name in SHIPPED:
+    assert sorted(p.stem for p in MODELS.glob("*.pt")) == sorted(CARDED)
+    for name in CARDED:
         card = (MODELS / f"{name}.md").read_text()
         assert "not a model for real KITTI images" in card
         assert (MODELS / f"{name}.pt").stat().st_size <= 15 * 2**20
