@@ -16,8 +16,9 @@ STUDIES=(cpu ablation-cpu seeds-cpu)
 
 # The cpu-era tables were trained with train.amp's bfloat16 backbone and neck, on a CPU with AMX (Intel;
 # README "Results: the cpu.yaml study"). Elsewhere the same code gives other weights and cannot give
-# them byte for byte: an AVX2 CPU trains in float32 (Source 8 AP off), and an AVX512-BF16 CPU without
-# AMX (an AMD EPYC, 21 December) trains in bfloat16 through other oneDNN kernels (Source 0.5 AP off).
+# them byte for byte: an AVX2 CPU trains in float32 (Source's AP3D@0.5 at dH = 0 8.3 AP off), and an
+# AVX512-BF16 CPU without AMX (an AMD EPYC, 21 December) trains in bfloat16 through other oneDNN
+# kernels (0.5 AP off there, and its AP3D@0.7 1.52 against 4.90).
 if ! grep -qw amx_bf16 /proc/cpuinfo 2>/dev/null; then
   echo "cpu_era.sh: this CPU has no AMX (amx_bf16 in /proc/cpuinfo), the bfloat16 kernels that made" \
        "docs/results/{cpu,ablation-cpu,seeds-cpu}; its training gives other weights, so no rebuild here" >&2
