@@ -12,7 +12,7 @@ from charm3r.eval.metrics import depth_errors
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = ("source-cpu-s0", "charm3r-cpu-s0")  # the study's models, run on fresh scenes below
-CARDED = SHIPPED + ("ground-cpu-s0",)  # every file of models/, each with its card
+CARDED = SHIPPED + ("ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2")  # every file of models/, each with its card
 HEIGHTS = (0, 30)
 
 
