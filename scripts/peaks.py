@@ -3,7 +3,7 @@ ground branch's bottom-centre row against the ground truth's (README, "What the 
 
 A detection's score is its heatmap peak (``score2d``) times ``exp(-sigma)``, sigma the predicted
 depth's standard deviation (:meth:`charm3r.model.Detector.detect_dense`). For the Car peaks whose
-heatmap is at least ``--min-heatmap`` on a validation split, prints how many there are and the mean
+heatmap is at least ``--min-heatmap`` on a split (``--split``, validation by default), prints how many there are and the mean
 of each factor, so that a fall in the score can be put on one of them. For fused models it also
 matches those peaks to the ground-truth Cars (2D IoU >= 0.7) and prints the median of
 ``v_b - v_gt`` (px: the model's bottom-centre row, the ground branch's pixel, less the projected
@@ -56,16 +56,20 @@ def main() -> None:
     ap.add_argument("--data", default="data/study")
     ap.add_argument("--heights", default="-27,0,30", help="inches, comma-separated (--heights=-27,0,30)")
     ap.add_argument("--min-heatmap", type=float, default=0.3)
+    ap.add_argument("--split", default="val", choices=("train", "val"), help="the split to read (default val)")
+    ap.add_argument("--every", type=int, default=1, help="every N-th frame of the split (default 1: all)")
     args = ap.parse_args()
+    if args.every < 1:
+        ap.error(f"--every must be >= 1, got {args.every}")
     print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |\n"
           "| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, ckpt in parse_named(args.models):
         model, cfg = model_from_checkpoint(ckpt)
         fused = cfg.model.depth_mode != "regress"
         for h in (int(v) for v in args.heights.split(",")):
-            ds = MultiHeightDataset(args.data, split="val", dh_inches=h)
+            ds = MultiHeightDataset(args.data, split=args.split, dh_inches=h)
             heat, conf, rows, depths = [], [], [], []
-            for s, _, det in predict_samples(model, (ds[i] for i in range(len(ds))), input_wh=cfg.data.input_wh,
+            for s, _, det in predict_samples(model, (ds[i] for i in range(0, len(ds), args.every)), input_wh=cfg.data.input_wh,
                                              score_threshold=0.0, extras=True):
                 keep = (det["cls"] == CAR) & (det["score2d"] >= args.min_heatmap)
                 heat += det["score2d"][keep].tolist()
