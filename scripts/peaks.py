@@ -3,11 +3,12 @@ ground branch's bottom-centre row against the ground truth's (README, "What the 
 
 A detection's score is its heatmap peak (``score2d``) times ``exp(-sigma)``, sigma the predicted
 depth's standard deviation (:meth:`charm3r.model.Detector.detect_dense`). For the Car peaks whose
-heatmap is at least ``--min-heatmap`` on a split (``--split``, validation by default), prints how many there are and the mean
-of each factor, so that a fall in the score can be put on one of them. For fused models it also
-matches those peaks to the ground-truth Cars (2D IoU >= 0.7) and prints the median of
-``v_b - v_gt`` (px: the model's bottom-centre row, the ground branch's pixel, less the projected
-ground-truth bottom centre's; positive is lower in the image) and of ``z_ground / z_gt - 1``.
+heatmap is at least ``--min-heatmap`` on a split (``--split``, validation by default), prints how
+many there are and the mean of each factor, so that a fall in the score can be put on one of them.
+For fused models it also matches those peaks to the ground-truth Cars (2D IoU >= 0.7) and prints
+the median of ``v_b - v_gt`` (px: the model's bottom-centre row, the ground branch's pixel, less
+the projected ground-truth bottom centre's; positive is lower in the image) and of
+``z_ground / z_gt - 1``.
 
     .venv/bin/python scripts/peaks.py source_humps=runs/why/source-humps/model.pt \\
         charm3r_humps=runs/why/charm3r-humps/model.pt --data data/study --heights=-27,0,30
