@@ -8,7 +8,10 @@ many there are and the mean of each factor, so that a fall in the score can be p
 For fused models it also matches those peaks to the ground-truth Cars (2D IoU >= 0.7) and prints
 the median of ``v_b - v_gt`` (px: the model's bottom-centre row, the ground branch's pixel, less
 the projected ground-truth bottom centre's; positive is lower in the image) and of
-``z_ground / z_gt - 1``.
+``z_ground / z_gt - 1``. With ``--parts`` it splits the row's error in two: the 2D box's bottom edge
+less the ground truth's (``y2 - y2_gt``), and the rest, ``(v_c - v_c2d) (1 + alpha)`` (the 3D
+centre's and alpha's share, eq. 4) less the same of the ground truth; and it adds the projected 3D
+centre's row error ``v_c - v_c,gt``. The two parts' medians need not add up to the total's.
 
     .venv/bin/python scripts/peaks.py source_humps=runs/why/source-humps/model.pt \\
         charm3r_humps=runs/why/charm3r-humps/model.pt --data data/study --heights=-27,0,30
@@ -34,21 +37,28 @@ CAR = DETECTION_CLASSES.index("Car")
 MATCH_IOU = 0.7
 
 
-def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh) -> None:
-    """Append ``v_b - v_gt`` and ``z_ground / z_gt - 1`` of the kept peaks matched to a GT Car."""
+def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh, parts: list) -> None:
+    """Append ``v_b - v_gt`` and ``z_ground / z_gt - 1`` of the kept peaks matched to a GT Car, and
+    to ``parts`` (box bottom edge, 3D-centre-and-alpha term, 3D centre row) errors in px."""
     h, w = sample.image.shape[:2]
     if (w, h) != tuple(input_wh):  # the detections' pixels are the model input's
         raise ConfigError(f"{sample.image_path}: {w}x{h} is not the model's input size {input_wh[0]}x{input_wh[1]}")
     cars = [o for o in sample.objects if o.cls == "Car"]
     if not cars or not keep.any():
         return
-    v_b, z_ground = det["v_b"][keep], det["z_ground"][keep]
-    iou = box_iou(det["box2d"][keep], torch.tensor(np.array([o.box2d for o in cars]), dtype=torch.float32))
+    v_b, z_ground, box, v_c = det["v_b"][keep], det["z_ground"][keep], det["box2d"][keep], det["uv_c"][keep, 1]
+    iou = box_iou(box, torch.tensor(np.array([o.box2d for o in cars]), dtype=torch.float32))
     best, j = iou.max(1)
     for i in torch.nonzero(best >= MATCH_IOU).flatten().tolist():
         o = cars[j[i]]
-        rows.append(float(v_b[i]) - project_points(np.asarray(o.location, np.float64), sample.camera.K)[1])
+        bottom = np.asarray(o.location, np.float64)  # KITTI's location is the bottom centre
+        v_gt = project_points(bottom, sample.camera.K)[1]
+        v_c_gt = project_points(bottom - [0.0, o.dims_hwl[0] / 2, 0.0], sample.camera.K)[1]
+        rows.append(float(v_b[i]) - v_gt)
         depths.append(float(z_ground[i]) / o.location[2] - 1)
+        y2, y2_gt = float(box[i, 3]), float(o.box2d[3])
+        rest = float(v_b[i]) - y2  # = (v_c - v_c2d)(1 + alpha)
+        parts.append((y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt))
 
 
 def main() -> None:
@@ -59,25 +69,30 @@ def main() -> None:
     ap.add_argument("--min-heatmap", type=float, default=0.3)
     ap.add_argument("--split", default="val", choices=("train", "val"), help="the split to read (default val)")
     ap.add_argument("--every", type=int, default=1, help="every N-th frame of the split (default 1: all)")
+    ap.add_argument("--parts", action="store_true",
+                    help="split the row error: box bottom edge, 3D centre and alpha term, 3D centre row")
     args = ap.parse_args()
     if args.every < 1:
         ap.error(f"--every must be >= 1, got {args.every}")
-    print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |\n"
-          "| --- | --- | --- | --- | --- | --- | --- | --- |")
+    extra = " y2 - y2_gt (px) | centre-and-alpha term (px) | v_c - v_c,gt (px) |" if args.parts else ""
+    print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |"
+          + extra + "\n" + "| --- " * (8 + 3 * args.parts) + "|")
     for name, ckpt in parse_named(args.models):
         model, cfg = model_from_checkpoint(ckpt)
         fused = cfg.model.depth_mode != "regress"
         for h in (int(v) for v in args.heights.split(",")):
             ds = MultiHeightDataset(args.data, split=args.split, dh_inches=h)
-            heat, conf, rows, depths = [], [], [], []
+            heat, conf, rows, depths, parts = [], [], [], [], []
             for s, _, det in predict_samples(model, (ds[i] for i in range(0, len(ds), args.every)), input_wh=cfg.data.input_wh,
                                              score_threshold=0.0, extras=True):
                 keep = (det["cls"] == CAR) & (det["score2d"] >= args.min_heatmap)
                 heat += det["score2d"][keep].tolist()
                 conf += (det["score"][keep] / det["score2d"][keep]).tolist()
                 if fused:
-                    _ground_rows(s, det, keep, rows, depths, cfg.data.input_wh)
+                    _ground_rows(s, det, keep, rows, depths, cfg.data.input_wh, parts)
             ground = (f"{len(rows)} | {np.median(rows):+.2f} | {np.median(depths):+.3f}" if rows else "- | - | -")
+            if args.parts:
+                ground += "".join(f" | {m:+.2f}" for m in np.median(parts, 0)) if parts else " | - | - | -"
             print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)
 
 
