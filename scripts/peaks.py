@@ -29,7 +29,7 @@ from charm3r.data import MultiHeightDataset
 from charm3r.data.kitti import DETECTION_CLASSES
 from charm3r.engine.inference import predict_samples
 from charm3r.errors import ConfigError
-from charm3r.geometry import project_points
+from charm3r.geometry import box3d_center, project_points
 from charm3r.study.recipe import parse_named
 from charm3r.train.loop import model_from_checkpoint
 
@@ -37,9 +37,9 @@ CAR = DETECTION_CLASSES.index("Car")
 MATCH_IOU = 0.7
 
 
-def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh, parts: list) -> None:
-    """Append ``v_b - v_gt`` and ``z_ground / z_gt - 1`` of the kept peaks matched to a GT Car, and
-    to ``parts`` (box bottom edge, 3D-centre-and-alpha term, 3D centre row) errors in px."""
+def _ground_rows(sample, det, keep, matches: list, input_wh) -> None:
+    """Append, for each kept peak matched to a GT Car, ``(v_b - v_gt, z_ground / z_gt - 1, y2 - y2_gt,
+    centre-and-alpha term less the GT's, v_c - v_c,gt)`` (rows in px)."""
     h, w = sample.image.shape[:2]
     if (w, h) != tuple(input_wh):  # the detections' pixels are the model input's
         raise ConfigError(f"{sample.image_path}: {w}x{h} is not the model's input size {input_wh[0]}x{input_wh[1]}")
@@ -51,14 +51,12 @@ def _ground_rows(sample, det, keep, rows: list, depths: list, input_wh, parts: l
     best, j = iou.max(1)
     for i in torch.nonzero(best >= MATCH_IOU).flatten().tolist():
         o = cars[j[i]]
-        bottom = np.asarray(o.location, np.float64)  # KITTI's location is the bottom centre
-        v_gt = project_points(bottom, sample.camera.K)[1]
-        v_c_gt = project_points(bottom - [0.0, o.dims_hwl[0] / 2, 0.0], sample.camera.K)[1]
-        rows.append(float(v_b[i]) - v_gt)
-        depths.append(float(z_ground[i]) / o.location[2] - 1)
+        v_gt = project_points(o.location, sample.camera.K)[1]  # KITTI's location is the bottom centre
+        v_c_gt = project_points(box3d_center(o.location, o.dims_hwl), sample.camera.K)[1]
         y2, y2_gt = float(box[i, 3]), float(o.box2d[3])
         rest = float(v_b[i]) - y2  # = (v_c - v_c2d)(1 + alpha)
-        parts.append((y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt))
+        matches.append((float(v_b[i]) - v_gt, float(z_ground[i]) / o.location[2] - 1,
+                        y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt))
 
 
 def main() -> None:
@@ -82,17 +80,19 @@ def main() -> None:
         fused = cfg.model.depth_mode != "regress"
         for h in (int(v) for v in args.heights.split(",")):
             ds = MultiHeightDataset(args.data, split=args.split, dh_inches=h)
-            heat, conf, rows, depths, parts = [], [], [], [], []
+            heat, conf, matches = [], [], []
             for s, _, det in predict_samples(model, (ds[i] for i in range(0, len(ds), args.every)), input_wh=cfg.data.input_wh,
                                              score_threshold=0.0, extras=True):
                 keep = (det["cls"] == CAR) & (det["score2d"] >= args.min_heatmap)
                 heat += det["score2d"][keep].tolist()
                 conf += (det["score"][keep] / det["score2d"][keep]).tolist()
                 if fused:
-                    _ground_rows(s, det, keep, rows, depths, cfg.data.input_wh, parts)
-            ground = (f"{len(rows)} | {np.median(rows):+.2f} | {np.median(depths):+.3f}" if rows else "- | - | -")
-            if args.parts:
-                ground += "".join(f" | {m:+.2f}" for m in np.median(parts, 0)) if parts else " | - | - | -"
+                    _ground_rows(s, det, keep, matches, cfg.data.input_wh)
+            if matches:
+                row, depth, *parts = np.median(matches, 0)
+                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:3 * args.parts])
+            else:
+                ground = "- | - | -" + " | - | - | -" * args.parts
             print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)
 
 

@@ -37,16 +37,17 @@ def test_the_row_error_splits_into_the_box_edge_and_the_rest(K_cpu, d_y2, d_term
     sample, car, v_gt, v_c_gt = _frame(K_cpu)
     box = list(car.box2d[:3]) + [car.box2d[3] + d_y2]
     det = _detection(box, v_c_gt + d_vc, v_gt + d_y2 + d_term, 15.0 * 1.02)
-    rows, depths, parts = [], [], []
-    peaks._ground_rows(sample, det, torch.tensor([True]), rows, depths, (W, H), parts)
-    assert rows == pytest.approx([d_y2 + d_term], abs=1e-4)
-    assert depths == pytest.approx([0.02], abs=1e-6)
-    assert parts == [pytest.approx((d_y2, d_term, d_vc), abs=1e-4)]
+    matches = []
+    peaks._ground_rows(sample, det, torch.tensor([True]), matches, (W, H))
+    (row, depth, *parts), = matches
+    assert row == pytest.approx(d_y2 + d_term, abs=1e-4)
+    assert depth == pytest.approx(0.02, abs=1e-6)
+    assert parts == pytest.approx([d_y2, d_term, d_vc], abs=1e-4)
 
 
 def test_a_peak_that_matches_no_car_adds_nothing(K_cpu):
     sample, car, v_gt, v_c_gt = _frame(K_cpu)
     det = _detection([20.0, 20.0, 60.0, 50.0], v_c_gt, v_gt, 15.0)  # IoU 0 with the car
-    rows, depths, parts = [], [], []
-    peaks._ground_rows(sample, det, torch.tensor([True]), rows, depths, (W, H), parts)
-    assert rows == depths == parts == []
+    matches = []
+    peaks._ground_rows(sample, det, torch.tensor([True]), matches, (W, H))
+    assert matches == []
