@@ -1,19 +1,31 @@
 #!/usr/bin/env bash
-# Issue 13: the height study on the recipe (configs/studies/recipe.yaml), in parts, into runs/study;
-# README "The height study on the recipe" lists the parts and how long each took. Every step is
+# Issue 13: a height study in parts. `scripts/study.sh` is the study on the recipe
+# (configs/studies/recipe.yaml, into runs/study); `scripts/study.sh --study humps015 ...` the one on
+# the 0.15 m humps at 6 epochs (configs/studies/humps015.yaml, into runs/study-humps015, its report
+# in docs/results/study-humps015/). The README's sections on each list the parts and how long each
+# took. Every step is
 # resumable: run it again after an interruption and it goes on where it stopped (finished parts are
-# skipped in seconds). After each part the report files are copied to docs/results/study/, with each
-# tested model's metrics.json under docs/results/study/tests/ (docs/results/study/ablation/tests/ for
-# the ablations). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from
+# skipped in seconds). After each part the report files are copied to DOCS (docs/results/study/), with
+# each tested model's metrics.json under DOCS/tests/ (DOCS/ablation/tests/ for the ablations). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from
 # their shipped float16 copies in models/ (tested again first: every report holds them), so that a
 # part already in git is not trained or tested again.
 # `scripts/study.sh N ...` runs only those parts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
-STUDY=configs/studies/recipe.yaml
-OUT=runs/study
-DOCS=docs/results/study
+NAME=recipe
+if [ "${1:-}" = --study ]; then NAME=${2:?--study needs a name: recipe or humps015}; shift 2; fi
+case $NAME in
+  # STUDY, its ablations' study file, the run folders, the report folder, where unfinished trainings
+  # are parked for git, and the name part 1's models ship under (models/<method>-<TAG>-s0.pt)
+  recipe)   STUDY=configs/studies/recipe.yaml; ABL_STUDY=configs/studies/recipe-ablation.yaml
+            OUT=runs/study; ABL_OUT=runs/study-ablation; DOCS=docs/results/study; PARKED=parked; TAG=cpu
+            NPARTS=9 ;;
+  humps015) STUDY=configs/studies/humps015.yaml; ABL_STUDY=configs/studies/humps015-ablation.yaml
+            OUT=runs/study-humps015; ABL_OUT=runs/study-humps015-ablation; DOCS=docs/results/study-humps015
+            PARKED=parked-humps015; TAG=humps015; NPARTS=12 ;;
+  *) echo "no study '$NAME' (recipe, humps015)" >&2; exit 2 ;;
+esac
 PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine
 
 report() {
@@ -23,12 +35,12 @@ report() {
     [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
   done
   save_timings $OUT $DOCS
-  if [ -d runs/study-ablation ]; then  # the ablations' own report files
+  if [ -d $ABL_OUT ]; then  # the ablations' own report files
     mkdir -p $DOCS/ablation
     for f in results.csv ablation.md; do
-      [ -f runs/study-ablation/$f ] && cp runs/study-ablation/$f $DOCS/ablation/$f
+      [ -f $ABL_OUT/$f ] && cp $ABL_OUT/$f $DOCS/ablation/$f
     done
-    save_timings runs/study-ablation $DOCS/ablation
+    save_timings $ABL_OUT $DOCS/ablation
   fi
   return 0
 }
@@ -56,21 +68,21 @@ PY
 
 save_metrics() {  # the tested models' metrics.json into git, but part 1's (restored from models/)
   copy_metrics $OUT $DOCS save $PART1
-  copy_metrics runs/study-ablation $DOCS/ablation save $PART1
+  copy_metrics $ABL_OUT $DOCS/ablation save $PART1
 }
 
 restore() {
   local m
   for m in source charm3r; do  # part 1's models, as shipped: float16 weights, loaded into float32
-    if [ ! -f $OUT/models/$m-s0/model.pt ] && [ -f models/$m-cpu-s0.pt ]; then
+    if [ ! -f $OUT/models/$m-s0/model.pt ] && [ -f models/$m-$TAG-s0.pt ]; then
       mkdir -p $OUT/models/$m-s0
-      cp models/$m-cpu-s0.pt $OUT/models/$m-s0/model.pt
+      cp models/$m-$TAG-s0.pt $OUT/models/$m-s0/model.pt
     fi
   done
   copy_metrics $DOCS $OUT restore
-  copy_metrics $DOCS/ablation runs/study-ablation restore
+  copy_metrics $DOCS/ablation $ABL_OUT restore
   restore_timings $OUT $DOCS
-  restore_timings runs/study-ablation $DOCS/ablation
+  restore_timings $ABL_OUT $DOCS/ablation
 }
 
 # restore_timings RUN DOCS: the times of the parts in git; a re-test of part 1's models adds nothing
@@ -87,9 +99,9 @@ PY
 }
 
 ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
-  local dst=models/$1-cpu-s0.pt
+  local dst=models/$1-$TAG-s0.pt
   [ -f $dst ] && return 0
-  $BIN/charm3r ship $OUT/models/$1-s0/model.pt --out $dst --data data/study --title "$2" --quiet \
+  $BIN/charm3r ship $OUT/models/$1-s0/model.pt --out $dst --data $DATA --title "$2" --quiet \
       --command "charm3r sweep $STUDY --out $OUT --only $1 --seeds 0" > /dev/null
 }
 
@@ -97,9 +109,17 @@ ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
 # 2.5 h of training and testing (three trainings); the ablations' Source, ground-only, offline merge and CHARM3R tests
 # run with part 2, while the seed-0 ground-only model is on the machine
 SWEEP="$BIN/charm3r sweep $STUDY --out $OUT --quiet"
-ABLATION="$BIN/charm3r sweep configs/studies/recipe-ablation.yaml --out runs/study-ablation --models $OUT/models --quiet"
+ABLATION="$BIN/charm3r sweep $ABL_STUDY --out $ABL_OUT --models $OUT/models --quiet"
+DATA=$($BIN/python -c "import sys, yaml; print(yaml.safe_load(open(sys.argv[1]))['data'])" $STUDY)
 
 part() {
+  part_$NAME "$1"
+  report
+  save_metrics
+  echo "part $1 done: $(date)"
+}
+
+part_recipe() {
   case $1 in
     1) $SWEEP --only source,charm3r --seeds 0 > /dev/null
        ship source "Source (regressed depth), rendered street scenes, seed 0"
@@ -119,19 +139,38 @@ part() {
        $ABLATION --only sum > /dev/null ;;
     *) echo "no part $1 (1-9)" >&2; exit 2 ;;
   esac
-  report
-  save_metrics
-  echo "part $1 done: $(date)"
+}
+
+# the 0.15 m humps at 6 epochs: a training takes about 1 h 15 min to 1 h 30 min here (float32), so a
+# part holds one or two (one that a session's end stops is parked and goes on on the next machine)
+part_humps015() {
+  case $1 in
+    1) $SWEEP --only source,charm3r --seeds 0 > /dev/null
+       ship source "Source (regressed depth), rendered street scenes with 0.15 m humps, seed 0"
+       ship charm3r "CHARM3R, rendered street scenes with 0.15 m humps, seed 0" ;;
+    2) $SWEEP --only source,charm3r --seeds 2 > /dev/null ;;  # the README's tries of these humps
+    3) $SWEEP --only ground --seeds 0 > /dev/null
+       $ABLATION --only source,ground,offline_merge,charm3r > /dev/null ;;
+    4) $SWEEP --only oracle --seeds 0 > /dev/null ;;
+    5) $SWEEP --only source,charm3r --seeds 1 > /dev/null ;;
+    6) $SWEEP --only ground --seeds 1,2 > /dev/null ;;
+    7) $SWEEP --only oracle --seeds 1 > /dev/null ;;
+    8) $SWEEP --only oracle --seeds 2 > /dev/null ;;
+    9) $SWEEP --only charm3r_aux,plucker,unidrive,unidrive_pp > /dev/null ;;
+    10) $SWEEP --only augment > /dev/null ;;
+    11) $SWEEP --only deviant,deviant_charm3r > /dev/null ;;
+    12) $ABLATION --only learned,no_relu,sum,charm3r_official > /dev/null ;;
+    *) echo "no part $1 (1-12)" >&2; exit 2 ;;
+  esac
 }
 
 # park / unpark: a training in progress between machines. One DEVIANT model trains longer than a
 # session here, and a new machine comes without runs/, so `scripts/study.sh park` (the sweep stopped
 # first: SIGTERM to its main process, which adds the killed training's time to timings.json) copies each unfinished
 # run's resume state (last.pt: weights, Adam's moments, sampler position; log.csv; config.yaml) and
-# the run's timings.json to parked/ for git, and the tested models' metrics to docs/results/study/tests/.
-# The next machine's `scripts/study.sh` puts them back before anything else (`scripts/study.sh unpark`
-# only that) and goes on from there.
-PARKED=parked
+# the run's timings.json to PARKED (parked/; parked-humps015/ for that study) for git, and the tested
+# models' metrics to DOCS/tests/. The next machine's `scripts/study.sh` puts them back before anything
+# else (`scripts/study.sh unpark` only that) and goes on from there.
 park() {
   local run rel
   if pgrep -f "charm3r sweep $STUDY" > /dev/null; then  # its last.pt and log.csv would not be one step's
@@ -139,14 +178,14 @@ park() {
     exit 1
   fi
   rm -rf $PARKED
-  for run in $OUT/models/* runs/study-ablation/models/*; do
+  for run in $OUT/models/* $ABL_OUT/models/*; do
     [ -f $run/last.pt ] && [ ! -f $run/model.pt ] || continue
     rel=${run#runs/}
     mkdir -p $PARKED/$rel
     cp $run/last.pt $run/log.csv $run/config.yaml $PARKED/$rel/
     echo "parked $rel at step $(tail -1 $run/log.csv | cut -d, -f2)"
   done
-  for rel in study study-ablation; do
+  for rel in ${OUT#runs/} ${ABL_OUT#runs/}; do
     [ -d $PARKED/$rel ] && [ -f runs/$rel/timings.json ] && cp runs/$rel/timings.json $PARKED/$rel/
   done
   save_metrics
@@ -161,7 +200,7 @@ unpark() {
     cp $(dirname "$last")/* $run/
     echo "resuming $run from parked/ (step $(tail -1 $run/log.csv | cut -d, -f2))"
   done
-  for run in study study-ablation; do
+  for run in ${OUT#runs/} ${ABL_OUT#runs/}; do
     [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && cp $PARKED/$run/timings.json runs/$run/
   done
   return 0
@@ -175,10 +214,13 @@ main() {
   unpark
   restore
   # every report holds part 1's two models, whose metrics are not saved (their predictions make the
-  # qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done)
-  $SWEEP --only source,charm3r --seeds 0 > /dev/null
+  # qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done),
+  # once part 1 has shipped them (before that, part 1 trains them)
+  if [ -f models/source-$TAG-s0.pt ] && [ -f models/charm3r-$TAG-s0.pt ]; then
+    $SWEEP --only source,charm3r --seeds 0 > /dev/null
+  fi
   [ -d $DOCS/ablation/tests ] && $ABLATION --only source,charm3r > /dev/null
-  PARTS=(1 2 3 4 5 6 7 8 9)
+  PARTS=($(seq 1 $NPARTS))
   [ $# -gt 0 ] && PARTS=("$@")
   for n in "${PARTS[@]}"; do
     part "$n"
