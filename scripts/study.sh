@@ -3,13 +3,13 @@
 # (configs/studies/recipe.yaml, into runs/study); `scripts/study.sh --study humps015 ...` the one on
 # the 0.15 m humps at 6 epochs (configs/studies/humps015.yaml, into runs/study-humps015, its report
 # in docs/results/study-humps015/). The README's sections on each list the parts and how long each
-# took. Every step is
-# resumable: run it again after an interruption and it goes on where it stopped (finished parts are
-# skipped in seconds). After each part the report files are copied to DOCS (docs/results/study/), with
-# each tested model's metrics.json under DOCS/tests/ (DOCS/ablation/tests/ for the ablations). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models from
-# their shipped float16 copies in models/ (tested again first: every report holds them), so that a
-# part already in git is not trained or tested again.
-# `scripts/study.sh N ...` runs only those parts.
+# took. Every step is resumable: run it again after an interruption and it goes on where it stopped
+# (finished parts are skipped in seconds). After each part the report files are copied to DOCS
+# (docs/results/study/), with each tested model's metrics.json under DOCS/tests/ (DOCS/ablation/tests/
+# for the ablations). A fresh machine (runs/ gone) gets those metrics back, and part 1's two models
+# from their shipped float16 copies in models/ (tested again first: every report holds them), so
+# that a part already in git is not trained or tested again.
+# `scripts/study.sh [--study NAME] N ...` runs only those parts.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
