@@ -27,6 +27,7 @@ case $NAME in
   *) echo "no study '$NAME' (recipe, humps015)" >&2; exit 2 ;;
 esac
 PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine
+shipped() { echo models/$1-$TAG-s0.pt; }  # shipped METHOD: where part 1's model of METHOD ships
 
 report() {
   mkdir -p $DOCS
@@ -74,9 +75,9 @@ save_metrics() {  # the tested models' metrics.json into git, but part 1's (rest
 restore() {
   local m
   for m in source charm3r; do  # part 1's models, as shipped: float16 weights, loaded into float32
-    if [ ! -f $OUT/models/$m-s0/model.pt ] && [ -f models/$m-$TAG-s0.pt ]; then
+    if [ ! -f $OUT/models/$m-s0/model.pt ] && [ -f $(shipped $m) ]; then
       mkdir -p $OUT/models/$m-s0
-      cp models/$m-$TAG-s0.pt $OUT/models/$m-s0/model.pt
+      cp $(shipped $m) $OUT/models/$m-s0/model.pt
     fi
   done
   copy_metrics $DOCS $OUT restore
@@ -99,7 +100,7 @@ PY
 }
 
 ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
-  local dst=models/$1-$TAG-s0.pt
+  local dst=$(shipped $1)
   [ -f $dst ] && return 0
   $BIN/charm3r ship $OUT/models/$1-s0/model.pt --out $dst --data $DATA --title "$2" --quiet \
       --command "charm3r sweep $STUDY --out $OUT --only $1 --seeds 0" > /dev/null
@@ -216,7 +217,7 @@ main() {
   # every report holds part 1's two models, whose metrics are not saved (their predictions make the
   # qualitative figure): tested again here where missing (a few minutes; skipped in seconds when done),
   # once part 1 has shipped them (before that, part 1 trains them)
-  if [ -f models/source-$TAG-s0.pt ] && [ -f models/charm3r-$TAG-s0.pt ]; then
+  if [ -f $(shipped source) ] && [ -f $(shipped charm3r) ]; then
     $SWEEP --only source,charm3r --seeds 0 > /dev/null
   fi
   [ -d $DOCS/ablation/tests ] && $ABLATION --only source,charm3r > /dev/null
