@@ -12,7 +12,8 @@ from charm3r.eval.metrics import depth_errors
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = ("source-cpu-s0", "charm3r-cpu-s0")  # the study's models, run on fresh scenes below
-CARDED = SHIPPED + ("ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2")  # every file of models/, each with its card
+# every file of models/, each with its card: the cpu.yaml study's and the 0.15 m humps study's part 1
+CARDED = SHIPPED + ("ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2", "source-humps015-s0")
 HEIGHTS = (0, 30)
 
 
