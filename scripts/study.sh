@@ -35,6 +35,8 @@ report() {
            ap3d_70.png ap_by_distance.png ap_by_iou.png qualitative_h30.png; do
     [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
   done
+  # the paper's Table 3 beside ours and the issue's targets, met or not, on the parts done so far
+  $BIN/python scripts/study_claims.py --study $STUDY --runs $OUT --out $DOCS/claims.md > /dev/null
   save_timings $OUT $DOCS
   if [ -d $ABL_OUT ]; then  # the ablations' own report files
     mkdir -p $DOCS/ablation

@@ -184,8 +184,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=Path("docs/results/study/claims.md"))
     args = ap.parse_args(argv)
     res = Results(Study.load(args.study), args.runs)
-    lines = ["# The paper's claims on the study", "",
-             f"`scripts/study_claims.py` on `{args.runs}`. Car AP40 Moderate (%) and MDE (m); ours is the median over "
+    lines = [f"# The paper's claims on the study `{args.study}`", "",
+             f"`scripts/study_claims.py` on `{args.runs}` (written by `scripts/study.sh` after each part). Car AP40 Moderate (%) and MDE (m); ours is the median over "
              "the seeds done (their number after the method). The Oracle at 0 is Source, as in the paper.", "",
              "## Table 3, the paper's figure / ours", "", *table3(res), "", "## The issue's targets", "",
              *targets(res), ""]
