@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 TORCH_PINS ?= torch==2.14.1 torchvision==0.29.1
 DEMO_DIR ?= data/demo
-FRESH_DIR ?= data/demo-fresh
+FRESH_DIR ?= data/demo-fresh-humps015
 
 .PHONY: demo test test-fast bench clean-demo
 
@@ -24,10 +24,10 @@ demo: $(STAMP)
 	for h in -27 0 30; do $(BIN)/charm3r show $(DEMO_DIR) --split val --height $$h --index 0 \
 		--out runs/demo/show_val0_h$$h.png; done
 	$(BIN)/charm3r sweep configs/studies/demo.yaml --out runs/demo
-	# the study's shipped models (models/) on fresh validation scenes at all 11 heights
+	# the humps study's shipped models (models/) on fresh validation scenes with its humps, all 11 heights
 	$(BIN)/charm3r generate --out $(FRESH_DIR) --train-scenes 0 --val-scenes 20 --val-heights all \
-		--workers 2 --seed 11
-	$(BIN)/charm3r heights source=models/source-cpu-s0.pt charm3r=models/charm3r-cpu-s0.pt \
+		--terrain 0.15 --terrain-wavelength 20,40 --workers 2 --seed 11
+	$(BIN)/charm3r heights source=models/source-humps015-s0.pt charm3r=models/charm3r-humps015-s0.pt \
 		--data $(FRESH_DIR) --out runs/demo/shipped
 
 test: $(STAMP)

@@ -1,5 +1,6 @@
 """The trained models committed under ``models/`` (issue 13): from a clean clone, ``charm3r predict``
-runs each of them on freshly rendered street scenes (not the study's) and they find the cars."""
+runs the humps study's Source and CHARM3R on freshly rendered streets with the same humps (not the
+study's scenes) and they find the cars."""
 from pathlib import Path
 
 import numpy as np
@@ -11,20 +12,21 @@ from charm3r.eval.kitti_ap import within_difficulty
 from charm3r.eval.metrics import depth_errors
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
-SHIPPED = ("source-cpu-s0", "charm3r-cpu-s0")  # the study's models, run on fresh scenes below
-# every file of models/, each with its card: the cpu.yaml study's and the 0.15 m humps study's part 1
-CARDED = SHIPPED + ("ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2", "source-humps015-s0")
+SHIPPED = ("source-humps015-s0", "charm3r-humps015-s0")  # configs/studies/humps015.yaml's, run below
+# every file of models/, each with its card: the humps study's and the recipe study's (models/*-cpu-*)
+CARDED = SHIPPED + ("source-cpu-s0", "charm3r-cpu-s0", "ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2")
 HEIGHTS = (0, 30)
 
 
 @pytest.fixture(scope="module")
 def fresh_scenes(tmp_path_factory):
-    """Twelve validation scenes at dH = 0 and +30 in, from a seed no dataset of the study uses."""
+    """Twelve validation scenes at dH = 0 and +30 in, with the study's humps (0.15 m, 20 to 40 m
+    long), from a seed no dataset of the study uses."""
     from charm3r.synth import GenerateConfig, generate
 
     root = tmp_path_factory.mktemp("fresh")
-    generate(root, GenerateConfig(train_scenes=0, val_scenes=12, val_heights=HEIGHTS, seed=2027), workers=1,
-             progress=False)
+    generate(root, GenerateConfig(train_scenes=0, val_scenes=12, val_heights=HEIGHTS, seed=2027, terrain_m=0.15,
+                                  terrain_wavelength_m=(20, 40)), workers=1, progress=False)
     return root
 
 
@@ -61,7 +63,8 @@ def test_the_shipped_model_finds_the_cars_at_the_training_height(predictions, na
     moderate = sum(within_difficulty(o) for f in gt for o in f if o.cls == "Car")
     assert moderate >= 20  # enough cars for the recall to mean something
     # Car detections of score >= 0.2 on a Car's 2D box (IoU >= 0.7) for at least half the Moderate
-    # cars (the study's AP2D@0.7 at dH = 0 is 86), their depths within 5 % (the study's MDE is 0.24 m)
+    # cars (the humps study's AP2D@0.7 at dH = 0 is 75 to 90), their depths within 5 % (its MDE there
+    # is -0.12 to +0.02 m)
     err, z = depth_errors(gt, dt, min_iou=0.7)
     assert len(err) >= 0.5 * moderate
     assert np.median(np.abs(err) / z) < 0.05
@@ -72,5 +75,5 @@ def test_the_shipped_charm3r_keeps_its_depth_where_source_loses_it(predictions):
     """At +30 in the regressed depth alone is biased short (Source); CHARM3R's ground branch, given
     the camera height, corrects most of it (the paper's claim, on the shipped files)."""
     bias = {name: np.median(depth_errors(*predictions[name, 30], min_iou=0.5)[0]) for name in SHIPPED}
-    assert bias["source-cpu-s0"] < -1.0
-    assert abs(bias["charm3r-cpu-s0"]) < 0.5 * abs(bias["source-cpu-s0"])
+    assert bias["source-humps015-s0"] < -1.0
+    assert abs(bias["charm3r-humps015-s0"]) < 0.5 * abs(bias["source-humps015-s0"])
