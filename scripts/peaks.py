@@ -11,7 +11,8 @@ the projected ground-truth bottom centre's; positive is lower in the image) and 
 ``z_ground / z_gt - 1``. With ``--parts`` it splits the row's error in two: the 2D box's bottom edge
 less the ground truth's (``y2 - y2_gt``), and the rest, ``(v_c - v_c2d) (1 + alpha)`` (the 3D
 centre's and alpha's share, eq. 4) less the same of the ground truth; and it adds the projected 3D
-centre's row error ``v_c - v_c,gt``. The two parts' medians need not add up to the total's.
+centre's row error ``v_c - v_c,gt`` and the 2D box's top edge less the ground truth's (``y1 - y1_gt``:
+with the bottom edge's, whether the box is shifted or resized). The two parts' medians need not add up to the total's.
 
     .venv/bin/python scripts/peaks.py source_humps=runs/why/source-humps/model.pt \\
         charm3r_humps=runs/why/charm3r-humps/model.pt --data data/study --heights=-27,0,30
@@ -39,7 +40,7 @@ MATCH_IOU = 0.7
 
 def _ground_rows(sample, det, keep, matches: list, input_wh) -> None:
     """Append, for each kept peak matched to a GT Car, ``(v_b - v_gt, z_ground / z_gt - 1, y2 - y2_gt,
-    centre-and-alpha term less the GT's, v_c - v_c,gt)`` (rows in px)."""
+    centre-and-alpha term less the GT's, v_c - v_c,gt, y1 - y1_gt)`` (rows in px)."""
     h, w = sample.image.shape[:2]
     if (w, h) != tuple(input_wh):  # the detections' pixels are the model input's
         raise ConfigError(f"{sample.image_path}: {w}x{h} is not the model's input size {input_wh[0]}x{input_wh[1]}")
@@ -56,7 +57,7 @@ def _ground_rows(sample, det, keep, matches: list, input_wh) -> None:
         y2, y2_gt = float(box[i, 3]), float(o.box2d[3])
         rest = float(v_b[i]) - y2  # = (v_c - v_c2d)(1 + alpha)
         matches.append((float(v_b[i]) - v_gt, float(z_ground[i]) / o.location[2] - 1,
-                        y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt))
+                        y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt, float(box[i, 1]) - float(o.box2d[1])))
 
 
 def main() -> None:
@@ -68,13 +69,13 @@ def main() -> None:
     ap.add_argument("--split", default="val", choices=("train", "val"), help="the split to read (default val)")
     ap.add_argument("--every", type=int, default=1, help="every N-th frame of the split (default 1: all)")
     ap.add_argument("--parts", action="store_true",
-                    help="split the row error: box bottom edge, 3D centre and alpha term, 3D centre row")
+                    help="split the row error: box bottom edge, 3D centre and alpha term, 3D centre row, box top edge")
     args = ap.parse_args()
     if args.every < 1:
         ap.error(f"--every must be >= 1, got {args.every}")
-    extra = " y2 - y2_gt (px) | centre-and-alpha term (px) | v_c - v_c,gt (px) |" if args.parts else ""
+    extra = " y2 - y2_gt (px) | centre-and-alpha term (px) | v_c - v_c,gt (px) | y1 - y1_gt (px) |" if args.parts else ""
     print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |"
-          + extra + "\n" + "| --- " * (8 + 3 * args.parts) + "|")
+          + extra + "\n" + "| --- " * (8 + 4 * args.parts) + "|")
     for name, ckpt in parse_named(args.models):
         model, cfg = model_from_checkpoint(ckpt)
         fused = cfg.model.depth_mode != "regress"
@@ -90,9 +91,9 @@ def main() -> None:
                     _ground_rows(s, det, keep, matches, cfg.data.input_wh)
             if matches:
                 row, depth, *parts = np.median(matches, 0)
-                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:3 * args.parts])
+                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:4 * args.parts])
             else:
-                ground = "- | - | -" + " | - | - | -" * args.parts
+                ground = "- | - | -" + " | - | - | - | -" * args.parts
             print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)
 
 

@@ -32,17 +32,18 @@ def _detection(box, v_c, v_b, z_ground):
             "v_b": torch.tensor([v_b]), "z_ground": torch.tensor([z_ground])}
 
 
-@pytest.mark.parametrize("d_y2, d_term, d_vc", [(0.0, 0.0, 0.0), (0.5, -0.25, 0.1), (-0.3, 0.8, -0.4)])
-def test_the_row_error_splits_into_the_box_edge_and_the_rest(K_cpu, d_y2, d_term, d_vc):
+@pytest.mark.parametrize("d_y2, d_term, d_vc, d_y1", [(0.0, 0.0, 0.0, 0.0), (0.5, -0.25, 0.1, 0.5),
+                                                     (-0.3, 0.8, -0.4, 1.2)])
+def test_the_row_error_splits_into_the_box_edge_and_the_rest(K_cpu, d_y2, d_term, d_vc, d_y1):
     sample, car, v_gt, v_c_gt = _frame(K_cpu)
-    box = list(car.box2d[:3]) + [car.box2d[3] + d_y2]
+    box = [car.box2d[0], car.box2d[1] + d_y1, car.box2d[2], car.box2d[3] + d_y2]
     det = _detection(box, v_c_gt + d_vc, v_gt + d_y2 + d_term, 15.0 * 1.02)
     matches = []
     peaks._ground_rows(sample, det, torch.tensor([True]), matches, (W, H))
     (row, depth, *parts), = matches
     assert row == pytest.approx(d_y2 + d_term, abs=1e-4)
     assert depth == pytest.approx(0.02, abs=1e-6)
-    assert parts == pytest.approx([d_y2, d_term, d_vc], abs=1e-4)
+    assert parts == pytest.approx([d_y2, d_term, d_vc, d_y1], abs=1e-4)
 
 
 def test_a_peak_that_matches_no_car_adds_nothing(K_cpu):
