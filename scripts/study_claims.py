@@ -102,6 +102,24 @@ def _all(res, method, key, heights):
     return None if any(v is None for v in vals) else vals
 
 
+def _no_match(hs, found) -> str:
+    """``; no match at ...`` for the heights whose MDE has no matched detection (NaN), else ``""``."""
+    missing = [f"{h:+d}" for h, ok in zip(hs, found) if not ok]
+    return f"; no match at {', '.join(missing)}" if missing else ""
+
+
+def _ground_row(res, hs, g) -> str:
+    """The ground-only trend target: the MDE's least-squares slope over the heights with a match,
+    its ends, the fewest matches; met only with a match (n >= 50) at every height."""
+    found = np.isfinite(g)
+    nmin = min(res.get("ground", h, "n") for h in hs)
+    slope = float(np.polyfit(np.array(hs)[found], g[found], 1)[0]) if found.sum() >= 2 else float("nan")
+    measured = (f"{_f(g[0], True)} at {hs[0]:+d} to {_f(g[-1], True)} at {hs[-1]:+d}, slope {slope * 10:+.3f} m "
+                f"per 10 in over the {int(found.sum())} heights with a match, min n {nmin}" + _no_match(hs, found))
+    return _row("Ground-only MDE rising, n >= 50 at every height", measured,
+                bool(found.all()) and slope > 0 and g[-1] > g[0] and nmin >= 50)
+
+
 def targets(res: Results) -> list[str]:
     hs = res.heights
     out = ["| target | measured (median over seeds; n = matches behind an MDE) | verdict |", "| --- | --- | --- |"]
@@ -122,20 +140,18 @@ def targets(res: Results) -> list[str]:
     if g is None:
         out.append(_row("Ground-only MDE rising, n >= 50 at every height", "-", None))
     else:
-        slope = float(np.polyfit(hs, g, 1)[0])
-        nmin = min(res.get("ground", h, "n") for h in hs)
-        out.append(_row("Ground-only MDE rising, n >= 50 at every height",
-                        f"{g[0]:+.2f} at -27 to {g[-1]:+.2f} at +30, slope {slope * 10:+.3f} m per 10 in, min n {nmin}",
-                        slope > 0 and g[-1] > g[0] and nmin >= 50))
+        out.append(_ground_row(res, hs, np.array(g)))
     c = _all(res, "charm3r", "mde", hs)
     if c is None:
         out.append(_row("CHARM3R \\|MDE\\| <= 0.15 m at all heights", "-", None))
     else:
-        worst = int(np.argmax(np.abs(c)))
+        c = np.array(c)
+        found = np.isfinite(c)
+        worst = int(np.nanargmax(np.abs(c))) if found.any() else 0
         out.append(_row(f"CHARM3R \\|MDE\\| <= 0.15 m at all {len(hs)} heights",
-                        f"largest {c[worst]:+.2f} at {hs[worst]:+d}; -27 / 0 / +30: "
-                        + " / ".join(_f(res.get("charm3r", h, "mde"), True) for h in PAPER_HEIGHTS),
-                        bool(np.all(np.abs(c) <= 0.15)) and len(hs) == 11))
+                        f"largest {_f(c[worst], True)} at {hs[worst]:+d}; -27 / 0 / +30: "
+                        + " / ".join(_f(res.get("charm3r", h, "mde"), True) for h in PAPER_HEIGHTS) + _no_match(hs, found),
+                        bool(found.all() and np.all(np.abs(c) <= 0.15)) and len(hs) == 11))
 
     def ap(method, h, key):
         return res.get(method, h, key)
