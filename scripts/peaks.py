@@ -36,6 +36,8 @@ from charm3r.train.loop import model_from_checkpoint
 
 CAR = DETECTION_CLASSES.index("Car")
 MATCH_IOU = 0.7
+# --parts' columns, in the order _ground_rows appends them after the row's and the depth's errors
+PARTS = ("y2 - y2_gt (px)", "centre-and-alpha term (px)", "v_c - v_c,gt (px)", "y1 - y1_gt (px)")
 
 
 def _ground_rows(sample, det, keep, matches: list, input_wh) -> None:
@@ -73,9 +75,10 @@ def main() -> None:
     args = ap.parse_args()
     if args.every < 1:
         ap.error(f"--every must be >= 1, got {args.every}")
-    extra = " y2 - y2_gt (px) | centre-and-alpha term (px) | v_c - v_c,gt (px) | y1 - y1_gt (px) |" if args.parts else ""
+    parts_shown = PARTS if args.parts else ()
+    extra = "".join(f" {p} |" for p in parts_shown)
     print("| model | dH | Car peaks | mean heatmap | mean exp(-sigma) | matched | v_b - v_gt (px) | z_ground / z_gt - 1 |"
-          + extra + "\n" + "| --- " * (8 + 4 * args.parts) + "|")
+          + extra + "\n" + "| --- " * (8 + len(parts_shown)) + "|")
     for name, ckpt in parse_named(args.models):
         model, cfg = model_from_checkpoint(ckpt)
         fused = cfg.model.depth_mode != "regress"
@@ -91,9 +94,9 @@ def main() -> None:
                     _ground_rows(s, det, keep, matches, cfg.data.input_wh)
             if matches:
                 row, depth, *parts = np.median(matches, 0)
-                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:4 * args.parts])
+                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:len(parts_shown)])
             else:
-                ground = "- | - | -" + " | - | - | - | -" * args.parts
+                ground = "- | - | -" + " | -" * len(parts_shown)
             print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)
 
 
