@@ -43,6 +43,22 @@ def test_heights_without_a_match_are_named_and_the_target_is_not_met():
     assert row.endswith("| not met |")
 
 
+def test_a_height_where_only_some_seeds_match_is_named_with_their_mdes():
+    # three seeds; at -18 seed 0 has no match, so the median over seeds is undefined there (NaN),
+    # and the row says so with the two seeds' MDEs, instead of "no match"
+    res = _results({"ground": {h: (0.01 * h, 60) for h in HEIGHTS}})
+    for h in HEIGHTS:
+        res.by["ground", h] = [dict(res.by["ground", h][0]) for _ in range(3)]
+    res.by["ground", -27] = [{"ap3d_70": 0.0, "ap3d_50": 0.0, "mde": float("nan"), "n": 0}] * 3
+    res.by["ground", -18][0].update(mde=float("nan"), n=0)
+    res.by["ground", -18][1].update(mde=-1.19, n=2)
+    res.by["ground", -18][2].update(mde=-0.61, n=3)
+    row = _target(res, "Ground-only")
+    assert "over the 9 heights with a match, min n 0; no match at -27" in row
+    assert "; no median, a seed without a match, at -18 (2 of 3 seeds: -1.19, -0.61)" in row
+    assert "no match at -27, -18" not in row and row.endswith("| not met |")
+
+
 def test_the_charm3r_row_names_its_largest_error_past_a_missing_height():
     rows = {h: (0.05, 40) for h in HEIGHTS}
     rows[-27] = (float("nan"), 0)
