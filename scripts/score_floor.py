@@ -36,21 +36,19 @@ def rankings(model, ds, cfg, floor: float) -> tuple[dict[str, Predictions], np.n
     """One pass over ``ds`` without a threshold: the predictions kept by the test's threshold, all
     of them, and all of them ranked by the heatmap score alone (``score2d``); and the depth
     standard deviations (m) of the confident 2D peaks (heatmap score >= 0.3)."""
-    preds = {k: Predictions() for k in ("threshold", "none", "heatmap")}
-    sig = []
+    base, kept, heat, sig = Predictions(), [], [], []
     for sample, objects, det in predict_samples(model, iter(ds), input_wh=cfg.data.input_wh, device="cpu",
                                                 batch_size=cfg.test.batch_size, topk=cfg.test.topk,
                                                 score_threshold=0.0, extras=True):
-        s2d = det["score2d"].tolist()
-        lists = {"threshold": [o for o in objects if o.score > floor], "none": objects,
-                 "heatmap": [replace(o, score=s) for o, s in zip(objects, s2d)]}
-        for k, objs in lists.items():
-            preds[k].ids.append(sample.frame_id)
-            preds[k].gt.append(sample.objects)
-            preds[k].pred.append(objs)
-            preds[k].cam_heights.append(sample.cam_height_m)
-        keep = det["score2d"] >= 0.3
-        sig.append(torch.log(det["score2d"][keep] / det["score"][keep]).numpy())
+        base.ids.append(sample.frame_id)
+        base.gt.append(sample.objects)
+        base.cam_heights.append(sample.cam_height_m)
+        base.pred.append(objects)
+        kept.append([o for o in objects if o.score > floor])  # the rule of Detector.detect's threshold
+        heat.append([replace(o, score=s) for o, s in zip(objects, det["score2d"].tolist())])
+        confident = det["score2d"] >= 0.3
+        sig.append(torch.log(det["score2d"][confident] / det["score"][confident]).numpy())
+    preds = {"threshold": replace(base, pred=kept), "none": base, "heatmap": replace(base, pred=heat)}
     return preds, np.concatenate(sig) if sig else np.zeros(0)
 
 

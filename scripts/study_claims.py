@@ -102,15 +102,15 @@ def _all(res, method, key, heights):
     return None if any(v is None for v in vals) else vals
 
 
-def _no_match(hs, mde, res: Results, method: str) -> str:
-    """The heights whose median MDE is NaN: ``; no match at ...`` where no seed matched a car, and,
-    where only some seeds did (a seed without a match leaves the median over seeds undefined), how
-    many of them and their MDEs; ``""`` when every height has a median."""
+def _no_match(res: Results, method: str, hs) -> str:
+    """The heights where ``method``'s median MDE is NaN: ``; no match at ...`` where no seed matched a
+    car, and, where only some seeds did (a seed without a match leaves the median over seeds
+    undefined), how many of them and their MDEs; ``""`` when every height has a median."""
     none, some = [], []
-    for h, v in zip(hs, mde):
-        if np.isfinite(v):
+    for h in hs:
+        if np.isfinite(res.get(method, h, "mde")):
             continue
-        seeds = [r["mde"] for r in res.by.get((method, h), [])]
+        seeds = [r["mde"] for r in res.by[method, h]]
         found = [m for m in seeds if np.isfinite(m)]
         if found:
             some.append(f"{h:+d} ({len(found)} of {len(seeds)} seeds: {', '.join(f'{m:+.2f}' for m in found)})")
@@ -127,7 +127,7 @@ def _ground_row(res, hs, g) -> str:
     nmin = min(res.get("ground", h, "n") for h in hs)
     slope = float(np.polyfit(np.array(hs)[found], g[found], 1)[0]) if found.sum() >= 2 else float("nan")
     measured = (f"{_f(g[0], True)} at {hs[0]:+d} to {_f(g[-1], True)} at {hs[-1]:+d}, slope {slope * 10:+.3f} m "
-                f"per 10 in over the {int(found.sum())} heights with a match, min n {nmin}" + _no_match(hs, g, res, "ground"))
+                f"per 10 in over the {int(found.sum())} heights with a match, min n {nmin}" + _no_match(res, "ground", hs))
     return _row("Ground-only MDE rising, n >= 50 at every height", measured,
                 bool(found.all()) and slope > 0 and g[-1] > g[0] and nmin >= 50)
 
@@ -162,7 +162,7 @@ def targets(res: Results) -> list[str]:
         worst = int(np.nanargmax(np.abs(c))) if found.any() else 0
         out.append(_row(f"CHARM3R \\|MDE\\| <= 0.15 m at all {len(hs)} heights",
                         f"largest {_f(c[worst], True)} at {hs[worst]:+d}; -27 / 0 / +30: "
-                        + " / ".join(_f(res.get("charm3r", h, "mde"), True) for h in PAPER_HEIGHTS) + _no_match(hs, c, res, "charm3r"),
+                        + " / ".join(_f(res.get("charm3r", h, "mde"), True) for h in PAPER_HEIGHTS) + _no_match(res, "charm3r", hs),
                         bool(found.all() and np.all(np.abs(c) <= 0.15)) and len(hs) == 11))
 
     def ap(method, h, key):
