@@ -1,7 +1,7 @@
 data:
   root: data/study-humps015
   train_heights:
-  - -27
+  - 30
   split: train
   input_wh:
   - 448
