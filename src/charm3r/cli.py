@@ -602,6 +602,7 @@ def _sigterm_interrupts():
 
 def main(argv: list[str] | None = None) -> int:
     from ._io import check_output_path
+    from ._memory import keep_freed_memory
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -609,6 +610,7 @@ def main(argv: list[str] | None = None) -> int:
     if getattr(args, "heights", None):
         args.train_heights = args.val_heights = args.heights
     try:
+        keep_freed_memory()  # faster CPU training, the same results (charm3r._memory)
         for name, kind in OUTPUTS.get(args.command, {}).items():
             if getattr(args, name, None) is not None:
                 check_output_path(getattr(args, name), kind=kind, name="--" + name)
