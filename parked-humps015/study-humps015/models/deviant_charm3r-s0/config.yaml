@@ -13,7 +13,7 @@ model:
   backbone: tf_efficientnet_lite0_ses
   backbone_weights: imagenet
   neck_channels: 64
-  depth_mode: regress
+  depth_mode: charm3r
   alpha_mode: product
   ground_relu: true
   far_depth_m: 200.0
