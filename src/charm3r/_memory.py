@@ -3,11 +3,17 @@
 On CPU, PyTorch takes every tensor's memory from ``malloc``. glibc serves a block above its mmap
 threshold (which it raises as it goes, to at most 32 MiB) with a mapping of its own, and unmaps it
 when the tensor dies; a training step makes and drops activations far larger than that, so every
-step faults their pages in again and the kernel zeroes them: about 490,000 page faults and 13% of
-the CPU time a step for DEVIANT's SES backbone at batch 8 (``benchmarks/allocator.py``).
-:func:`keep_freed_memory` asks glibc to serve every block from its heap (``M_MMAP_MAX`` 0) and not to
-hand the heap's free top back (``M_TRIM_THRESHOLD`` at its largest, 2 GiB), so freed memory is reused:
-the same arithmetic on the same bytes, so the same results, without the faults.
+step faults their pages in again and the kernel zeroes them: 490,000 to 600,000 page faults and 13%
+to 16% of the CPU time a step for DEVIANT's SES backbone at batch 8 (``benchmarks/allocator.py``;
+the README's Benchmarks). :func:`keep_freed_memory` asks glibc to serve every block from its heap
+(``M_MMAP_MAX`` 0) and not to hand the heap's free top back (``M_TRIM_THRESHOLD`` at its largest,
+2 GiB), so freed memory is reused: the same arithmetic on the same bytes (the benchmark checks the
+trained weights' hash), without the faults, for about 0.5 GB more resident memory.
+
+The heap can still grow where glibc 2.36 cannot reuse a freed block: an aligned request (PyTorch's
+``posix_memalign``) asks for a little more than the block it freed, so a program that makes one
+large size again and again between small allocations extends the heap each time. A training loop's
+blocks of many sizes merge as they are freed; set ``CHARM3R_MALLOC=default`` if memory grows.
 
 Set by the command line (``charm3r.cli.main``) before any work; data-loader workers forked from it
 inherit it. ``CHARM3R_MALLOC=default`` in the environment leaves glibc's own settings, as does any
