@@ -41,6 +41,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from charm3r._memory import ENV  # noqa: E402
+
 HEAP = "glibc.malloc.mmap_max=0:glibc.malloc.trim_threshold=68719476736"
 MALLOPT = "mallopt"  # the setting made in the process by charm3r._memory.keep_freed_memory
 DEFAULT_SETTINGS = {"default": "", "heap": HEAP, "charm3r": MALLOPT}
@@ -71,7 +73,7 @@ def child(args) -> int:
     digest = hashlib.sha256()
     for name, p in sorted(model.state_dict().items()):
         digest.update(name.encode())
-        digest.update(p.detach().cpu().contiguous().reshape(-1).view(torch.uint8).numpy().tobytes() if p.numel() else b"")
+        digest.update(p.detach().cpu().reshape(-1).view(torch.uint8).numpy().tobytes())
     user, kernel = r1.ru_utime - r0.ru_utime, r1.ru_stime - r0.ru_stime
     print(json.dumps({"ips": args.steps * bench.bs / wall, "faults": (r1.ru_minflt - r0.ru_minflt) / args.steps,
                       "kernel": kernel / max(user + kernel, 1e-9), "rss_gb": r1.ru_maxrss / 2**20,
@@ -88,7 +90,7 @@ def main() -> int:
     p.add_argument("--steps", type=int, default=12)
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--set", action="append", default=[], metavar="NAME=TUNABLES",
-                   help="a setting to time: a name and its GLIBC_TUNABLES value (default: default and heap)")
+                   help="a setting to time beside default: a name and its GLIBC_TUNABLES value (default: heap and charm3r)")
     p.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--mallopt", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -102,7 +104,7 @@ def main() -> int:
             if not sep or not name:
                 p.error(f"--set {s!r}: expected NAME=TUNABLES, e.g. heap={HEAP}")
             settings[name] = value
-    base = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", "CHARM3R_MALLOC") and not k.startswith("MALLOC_")}
+    base = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", ENV) and not k.startswith("MALLOC_")}
     cmd = [sys.executable, __file__, "--child", "--data", args.data, "--config", args.config, "--steps", str(args.steps)]
     runs: dict[str, list[dict]] = {name: [] for name in settings}
     for r in range(args.rounds):
