@@ -188,8 +188,10 @@ park() {
     cp $run/last.pt $run/log.csv $run/config.yaml $PARKED/$rel/
     echo "parked $rel at step $(tail -1 $run/log.csv | cut -d, -f2)"
   done
+  # both studies' timings.json once anything is parked: the ablations train into OUT/models (--models)
+  # but add their training time to ABL_OUT's
   for rel in ${OUT#runs/} ${ABL_OUT#runs/}; do
-    [ -d $PARKED/$rel ] && [ -f runs/$rel/timings.json ] && cp runs/$rel/timings.json $PARKED/$rel/
+    [ -d $PARKED ] && [ -f runs/$rel/timings.json ] && mkdir -p $PARKED/$rel && cp runs/$rel/timings.json $PARKED/$rel/
   done
   save_metrics
 }
