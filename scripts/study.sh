@@ -206,7 +206,7 @@ unpark() {
     echo "resuming $run from parked/ (step $(tail -1 $run/log.csv | cut -d, -f2))"
   done
   for run in ${OUT#runs/} ${ABL_OUT#runs/}; do
-    [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && cp $PARKED/$run/timings.json runs/$run/
+    [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && mkdir -p runs/$run && cp $PARKED/$run/timings.json runs/$run/
   done
   return 0
 }
