@@ -23,7 +23,10 @@ case $NAME in
             NPARTS=9 ;;
   humps015) STUDY=configs/studies/humps015.yaml; ABL_STUDY=configs/studies/humps015-ablation.yaml
             OUT=runs/study-humps015; ABL_OUT=runs/study-humps015-ablation; DOCS=docs/results/study-humps015
-            PARKED=parked-humps015; TAG=humps015; NPARTS=12 ;;
+            PARKED=parked-humps015; TAG=humps015; NPARTS=12
+            # parts 1 to 11 trained on machines without bfloat16 kernels: the rest stays in float32
+            # on machines that have them (a resumed run keeps its checkpoint's precision anyway)
+            export CHARM3R_PRECISION=float32 ;;
   *) echo "no study '$NAME' (recipe, humps015)" >&2; exit 2 ;;
 esac
 PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine

@@ -261,7 +261,9 @@ def test_train_command(small_dataset, tmp_path, capsys, caplog):
     assert main(["train", cfg, *sets, "--out", str(out), "--max-epochs", "1", "--quiet"]) == 0
     assert "stopped (resumable)" in capsys.readouterr().err and not (out / "model.pt").exists()
     # the checkpoint records the machine's precision (train.amp: bfloat16 only where oneDNN has its
-    # kernels), and a resume on a machine of another precision says so
+    # kernels). A run started in the other precision goes on in float32: on a bfloat16 machine
+    # because a resumed run keeps its checkpoint's precision, elsewhere because the machine lacks
+    # bfloat16, which the resume then says
     last = load_checkpoint(out / "last.pt")
     from charm3r.train.loop import autocast_dtype
 
@@ -270,8 +272,8 @@ def test_train_command(small_dataset, tmp_path, capsys, caplog):
     torch.save({**last, "precision": "float32" if bf16 else "bfloat16"}, out / "last.pt")
     with caplog.at_level("WARNING", logger="charm3r.train.loop"):
         assert main(["train", cfg, *sets, "--out", str(out), "--resume", "--quiet"]) == 0
-    assert "no longer one precision's result" in caplog.text
-    assert load_checkpoint(out / "model.pt")["precision"] == last["precision"]
+    assert ("no longer one precision's result" in caplog.text) == (not bf16)
+    assert load_checkpoint(out / "model.pt")["precision"] == "float32"
     assert (out / "model.pt").is_file() and load_config(out / "config.yaml") == load_config(cfg, tiny_overrides(root))
     # the training labels' mean sizes travel with the model (the camera-height estimator's priors)
     from charm3r.train.data import label_sizes_from_labels, run_frames, training_objects
@@ -284,6 +286,27 @@ def test_train_command(small_dataset, tmp_path, capsys, caplog):
     assert "did you mean 'depth_mode'" in capsys.readouterr().err
     assert main(["train", cfg, *sets, "--out", str(tmp_path / "y"), "--device", "tpu"]) == 2
     assert "--device 'tpu'" in capsys.readouterr().err
+
+
+def test_run_precision_keeps_the_checkpoints_and_reads_the_environment(monkeypatch):
+    from charm3r.errors import ConfigError
+    from charm3r.train.loop import PRECISION_ENV, autocast_dtype, run_precision
+
+    cpu = torch.device("cpu")
+    machine = autocast_dtype(cpu)
+    monkeypatch.delenv(PRECISION_ENV, raising=False)
+    assert run_precision(cpu) == machine
+    monkeypatch.setenv(PRECISION_ENV, "float32")
+    assert run_precision(cpu) is None
+    # a resumed run's recorded precision wins over the variable where the machine has it
+    monkeypatch.setenv(PRECISION_ENV, "bfloat16" if machine is not None else "float32")
+    assert run_precision(cpu, "float32") is None
+    # and falls back to the machine's where it does not (the resume warns)
+    assert run_precision(cpu, "float16") == machine
+    for bad, says in (("fp32", "not one of auto"), ("float16", "trains in")):
+        monkeypatch.setenv(PRECISION_ENV, bad)
+        with pytest.raises(ConfigError, match=f"{PRECISION_ENV}='{bad}': .*{says}"):
+            run_precision(cpu)
 
 
 def test_training_items_carry_the_camera_pitch(tmp_path):

@@ -103,7 +103,8 @@ class RunConfig:
     """``seed``; ``rois``: the training ROIs, ``predicted`` (GUP: the 2D boxes the heads predict at the GT
     heatmap centres, so the depth loss reaches size2d and the 3D heads learn on the boxes they meet
     at test) or ``gt`` (the GT 2D boxes, this toolkit's earlier recipe); ``workers``: data-loader processes; ``amp``: mixed precision of the backbone and neck (float16
-    on CUDA, bfloat16 on CPUs with bfloat16 kernels, else off; see ``loop.autocast_dtype``);
+    on CUDA, bfloat16 on CPUs with bfloat16 kernels, else off; a resumed run keeps its checkpoint's
+    precision, and the environment variable CHARM3R_PRECISION pins a new one: ``loop.run_precision``);
     ``checkpoint_every_steps``: also checkpoint inside an epoch (0 = at epoch ends only);
     ``snapshot_every_steps``: keep the model every that many steps as ``snapshots/stepNNNNNNN.pt``
     (a learning curve's points; 0 = none)."""

@@ -97,6 +97,36 @@ def autocast_dtype(dev: torch.device) -> torch.dtype | None:
     return None
 
 
+PRECISION_ENV = "CHARM3R_PRECISION"
+_DTYPES = {"float32": None, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def run_precision(dev: torch.device, recorded: str | None = None) -> torch.dtype | None:
+    """The autocast type a run with ``train.amp`` trains in on ``dev``. A resumed run goes on in the
+    precision its checkpoint records (``recorded``) wherever this machine has it, so that a run moved
+    between machines stays one precision's result; float32 is always there. Otherwise the
+    environment variable CHARM3R_PRECISION (``auto``, ``float32``, ``bfloat16``, ``float16``) pins it,
+    which keeps a study begun on one kind of machine in one precision on another; unset or ``auto``,
+    it is ``autocast_dtype(dev)``.
+
+    >>> run_precision(torch.device("cpu"), "float32") is None
+    True
+    """
+    machine = autocast_dtype(dev)
+    has = {"float32", str(machine).removeprefix("torch.")}
+    if recorded in has:
+        return _DTYPES[recorded]
+    wanted = os.environ.get(PRECISION_ENV, "auto")
+    if wanted == "auto" or recorded is not None:
+        return machine
+    if wanted not in _DTYPES:
+        raise ConfigError(f"{PRECISION_ENV}={wanted!r}: not one of auto, {', '.join(_DTYPES)}")
+    if wanted not in has:
+        raise ConfigError(f"{PRECISION_ENV}={wanted!r}: this machine's {dev.type} trains in "
+                          f"{' or '.join(sorted(has))} only")
+    return _DTYPES[wanted]
+
+
 def learning_rate(cfg, step: int, steps_per_epoch: int) -> float:
     """Cosine warm-up from ``warmup_start_lr`` to ``lr`` over ``warmup_epochs``, then step decay."""
     o = cfg.optim
@@ -231,7 +261,7 @@ class _Run:
         if dist.world > 1 and dev.type == "cuda":  # batch statistics over all GPUs (no CPU kernel for this)
             self.model = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
         self.optimizer = build_optimizer(self.model, cfg)
-        self.amp_dtype = autocast_dtype(dev) if cfg.train.amp else None
+        self.amp_dtype = run_precision(dev, ckpt and ckpt.get("precision")) if cfg.train.amp else None
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp_dtype == torch.float16)
         self.weights = (HierarchicalTaskWeights(total_epochs=cfg.optim.epochs, window=cfg.loss.htl_window,
                                                 rule=cfg.loss.htl_rule) if cfg.loss.htl else ConstantWeights())
@@ -244,7 +274,7 @@ class _Run:
                      "input_focal_px": statistics.median(input_focal_px(f[0], cfg.data.input_wh) for f in frames),
                      # the size priors of the camera-height estimator (charm3r.engine.height)
                      "label_sizes_hwl": label_sizes_from_labels(objects),
-                     # the backbone's and neck's arithmetic, a property of the machine (autocast_dtype):
+                     # the backbone's and neck's arithmetic, a property of the machine (run_precision):
                      # the same config trains to other weights in another precision
                      "precision": str(self.amp_dtype or torch.float32).removeprefix("torch.")}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
@@ -281,8 +311,8 @@ class _Run:
     def _load(self, ckpt: dict) -> None:
         was = ckpt.get("precision")  # absent in checkpoints written before it was recorded
         if was is not None and was != self.meta["precision"]:
-            log.warning("%s was trained in %s; this machine goes on in %s, so the run is no longer one "
-                        "precision's result", self.last, was, self.meta["precision"])
+            log.warning("%s was trained in %s, which this machine lacks; it goes on in %s, so the run is "
+                        "no longer one precision's result", self.last, was, self.meta["precision"])
         self.model.load_state_dict(ckpt["model"])
         self.optimizer.load_state_dict(ckpt["optimizer"])
         self.scaler.load_state_dict(ckpt["scaler"])
