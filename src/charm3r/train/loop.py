@@ -101,6 +101,11 @@ PRECISION_ENV = "CHARM3R_PRECISION"
 _DTYPES = {"float32": None, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
+def precision_name(dtype: torch.dtype | None) -> str:
+    """The name a checkpoint records for an autocast type (``None``: no autocast, ``float32``)."""
+    return str(dtype or torch.float32).removeprefix("torch.")
+
+
 def run_precision(dev: torch.device, recorded: str | None = None) -> torch.dtype | None:
     """The autocast type a run with ``train.amp`` trains in on ``dev``. A resumed run goes on in the
     precision its checkpoint records (``recorded``) wherever this machine has it, so that a run moved
@@ -113,7 +118,7 @@ def run_precision(dev: torch.device, recorded: str | None = None) -> torch.dtype
     True
     """
     machine = autocast_dtype(dev)
-    has = {"float32", str(machine).removeprefix("torch.")}
+    has = {"float32", precision_name(machine)}
     if recorded in has:
         return _DTYPES[recorded]
     wanted = os.environ.get(PRECISION_ENV, "auto")
@@ -276,7 +281,7 @@ class _Run:
                      "label_sizes_hwl": label_sizes_from_labels(objects),
                      # the backbone's and neck's arithmetic, a property of the machine (run_precision):
                      # the same config trains to other weights in another precision
-                     "precision": str(self.amp_dtype or torch.float32).removeprefix("torch.")}
+                     "precision": precision_name(self.amp_dtype)}
         if ckpt is None and cfg.model.alpha_init == "labels" and cfg.model.depth_mode != "regress":
             self._alpha_from_labels(objects)
         self.epoch, self.step_in_epoch, self.sums, self.counts = 0, 0, {k: 0.0 for k in TERMS}, 0
