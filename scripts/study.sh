@@ -191,12 +191,37 @@ park() {
     cp $run/last.pt $run/log.csv $run/config.yaml $PARKED/$rel/
     echo "parked $rel at step $(tail -1 $run/log.csv | cut -d, -f2)"
   done
-  # both studies' timings.json once anything is parked: the ablations train into OUT/models (--models)
-  # but add their training time to ABL_OUT's
+  park_timings
+  save_metrics
+}
+# park_timings: both studies' timings.json to PARKED once anything is parked (the ablations train
+# into OUT/models, --models, but add their training time to ABL_OUT's); they hold the parked runs'
+# time so far, which the next machine's training adds to
+park_timings() {
+  local rel
   for rel in ${OUT#runs/} ${ABL_OUT#runs/}; do
     [ -d $PARKED ] && [ -f runs/$rel/timings.json ] && mkdir -p $PARKED/$rel && cp runs/$rel/timings.json $PARKED/$rel/
   done
+  return 0
+}
+# save: what a running sweep has finished, into git without stopping it: the tested models'
+# metrics to DOCS/tests/ and, while a training is parked, both timings.json to PARKED (so a machine
+# lost before the part's end trains and tests none of them again). The part's report files wait
+# for its end (report).
+save() {
+  local last run
   save_metrics
+  for last in $PARKED/*/models/*/last.pt; do  # a parked run finished here: its parked time is spent
+    [ -f "$last" ] || continue
+    run=runs/$(dirname "${last#$PARKED/}")
+    if [ -f $run/model.pt ]; then
+      echo "save: $run has finished, so $PARKED/ is out of date (its time is in runs/*/timings.json);" \
+           "the part's end saves it, or remove $PARKED/ when nothing else is parked" >&2
+      exit 1
+    fi
+  done
+  park_timings
+  echo "saved the metrics of $(ls -d $DOCS/tests/*/ $DOCS/ablation/tests/*/ 2>/dev/null | wc -l) tested models to $DOCS"
 }
 unpark() {
   local last run
@@ -216,7 +241,7 @@ unpark() {
 # the whole run is read before it starts (a function), so editing this file meanwhile is safe
 main() {
   case ${1:-} in
-    park|unpark) $1; exit 0 ;;
+    park|unpark|save) $1; exit 0 ;;
   esac
 
   unpark
