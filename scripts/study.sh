@@ -20,10 +20,13 @@ case $NAME in
   # are parked for git, and the name part 1's models ship under (models/<method>-<TAG>-s0.pt)
   recipe)   STUDY=configs/studies/recipe.yaml; ABL_STUDY=configs/studies/recipe-ablation.yaml
             OUT=runs/study; ABL_OUT=runs/study-ablation; DOCS=docs/results/study; PARKED=parked; TAG=cpu
-            NPARTS=9 ;;
+            NPARTS=9; LONG_STUDY=; LONG_OUT=; LONG_DOCS= ;;
   humps015) STUDY=configs/studies/humps015.yaml; ABL_STUDY=configs/studies/humps015-ablation.yaml
             OUT=runs/study-humps015; ABL_OUT=runs/study-humps015-ablation; DOCS=docs/results/study-humps015
-            PARKED=parked-humps015; TAG=humps015; NPARTS=12
+            PARKED=parked-humps015; TAG=humps015; NPARTS=13
+            # part 13: the Oracle at -27 on Augment's step schedule (why it is not the upper bound there)
+            LONG_STUDY=configs/studies/humps015-oracle-long.yaml; LONG_OUT=runs/study-humps015-oracle-long
+            LONG_DOCS=$DOCS/oracle-long
             # parts 1 to 11 trained on machines without bfloat16 kernels: the rest stays in float32
             # on machines that have them (a resumed run keeps its checkpoint's precision anyway)
             export CHARM3R_PRECISION=float32 ;;
@@ -47,6 +50,13 @@ report() {
       [ -f $ABL_OUT/$f ] && cp $ABL_OUT/$f $DOCS/ablation/$f
     done
     save_timings $ABL_OUT $DOCS/ablation
+  fi
+  if [ -n "$LONG_OUT" ] && [ -d $LONG_OUT ]; then  # part 13's own table
+    mkdir -p $LONG_DOCS
+    for f in results.csv table.md; do
+      [ -f $LONG_OUT/$f ] && cp $LONG_OUT/$f $LONG_DOCS/$f
+    done
+    save_timings $LONG_OUT $LONG_DOCS
   fi
   return 0
 }
@@ -75,6 +85,7 @@ PY
 save_metrics() {  # the tested models' metrics.json into git, but part 1's (restored from models/)
   copy_metrics $OUT $DOCS save $PART1
   copy_metrics $ABL_OUT $DOCS/ablation save $PART1
+  [ -z "$LONG_OUT" ] || copy_metrics $LONG_OUT $LONG_DOCS save
 }
 
 restore() {
@@ -89,6 +100,10 @@ restore() {
   copy_metrics $DOCS/ablation $ABL_OUT restore
   restore_timings $OUT $DOCS
   restore_timings $ABL_OUT $DOCS/ablation
+  if [ -n "$LONG_OUT" ]; then
+    copy_metrics $LONG_DOCS $LONG_OUT restore
+    restore_timings $LONG_OUT $LONG_DOCS
+  fi
 }
 
 # restore_timings RUN DOCS: the times of the parts in git; a re-test of part 1's models adds nothing
@@ -116,6 +131,7 @@ ship() {  # ship METHOD: the seed-0 model in half precision with its card, once
 # run with part 2, while the seed-0 ground-only model is on the machine
 SWEEP="$BIN/charm3r sweep $STUDY --out $OUT --quiet"
 ABLATION="$BIN/charm3r sweep $ABL_STUDY --out $ABL_OUT --models $OUT/models --quiet"
+LONG="$BIN/charm3r sweep $LONG_STUDY --out $LONG_OUT --quiet"
 DATA=$($BIN/python -c "import sys, yaml; print(yaml.safe_load(open(sys.argv[1]))['data'])" $STUDY)
 
 part() {
@@ -166,7 +182,8 @@ part_humps015() {
     10) $SWEEP --only augment > /dev/null ;;
     11) $SWEEP --only deviant,deviant_charm3r > /dev/null ;;
     12) $ABLATION --only learned,no_relu,sum,charm3r_official > /dev/null ;;
-    *) echo "no part $1 (1-12)" >&2; exit 2 ;;
+    13) $LONG --only oracle > /dev/null ;;  # about 1 h 45 min here (7,500 steps)
+    *) echo "no part $1 (1-13)" >&2; exit 2 ;;
   esac
 }
 
@@ -178,13 +195,14 @@ part_humps015() {
 # models' metrics to DOCS/tests/. The next machine's `scripts/study.sh` puts them back before anything
 # else (`scripts/study.sh unpark` only that) and goes on from there.
 park() {
-  local run rel
-  if pgrep -f "charm3r sweep $STUDY" > /dev/null; then  # its last.pt and log.csv would not be one step's
-    echo "park: a sweep of $STUDY is running (pgrep -af 'charm3r sweep'); stop it first: pkill -TERM -f 'charm3r sweep'" >&2
+  local run rel study
+  for study in $STUDY $ABL_STUDY $LONG_STUDY; do  # a running one's last.pt and log.csv would not be one step's
+    pgrep -f "charm3r sweep $study " > /dev/null || continue
+    echo "park: a sweep of $study is running (pgrep -af 'charm3r sweep'); stop it first: pkill -TERM -f 'charm3r sweep'" >&2
     exit 1
-  fi
+  done
   rm -rf $PARKED
-  for run in $OUT/models/* $ABL_OUT/models/*; do
+  for run in $OUT/models/* $ABL_OUT/models/* ${LONG_OUT:+$LONG_OUT/models/*}; do
     [ -f $run/last.pt ] && [ ! -f $run/model.pt ] || continue
     rel=${run#runs/}
     mkdir -p $PARKED/$rel
@@ -199,7 +217,7 @@ park() {
 # time so far, which the next machine's training adds to
 park_timings() {
   local rel
-  for rel in ${OUT#runs/} ${ABL_OUT#runs/}; do
+  for rel in ${OUT#runs/} ${ABL_OUT#runs/} ${LONG_OUT#runs/}; do
     [ -d $PARKED ] && [ -f runs/$rel/timings.json ] && mkdir -p $PARKED/$rel && cp runs/$rel/timings.json $PARKED/$rel/
   done
   return 0
@@ -233,7 +251,7 @@ unpark() {
     cp $(dirname "$last")/* $run/
     echo "resuming $run from parked/ (step $(tail -1 $run/log.csv | cut -d, -f2))"
   done
-  for run in ${OUT#runs/} ${ABL_OUT#runs/}; do
+  for run in ${OUT#runs/} ${ABL_OUT#runs/} ${LONG_OUT#runs/}; do
     [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && mkdir -p runs/$run && cp $PARKED/$run/timings.json runs/$run/
   done
   return 0
