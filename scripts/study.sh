@@ -212,9 +212,9 @@ park() {
   park_timings
   save_metrics
 }
-# park_timings: both studies' timings.json to PARKED once anything is parked (the ablations train
-# into OUT/models, --models, but add their training time to ABL_OUT's); they hold the parked runs'
-# time so far, which the next machine's training adds to
+# park_timings: every run folder's timings.json (OUT's, ABL_OUT's, LONG_OUT's) to PARKED once
+# anything is parked (the ablations train into OUT/models, --models, but add their training time to
+# ABL_OUT's); they hold the parked runs' time so far, which the next machine's training adds to
 park_timings() {
   local rel
   for rel in ${OUT#runs/} ${ABL_OUT#runs/} ${LONG_OUT#runs/}; do
@@ -223,7 +223,7 @@ park_timings() {
   return 0
 }
 # save: what a running sweep has finished, into git without stopping it: the tested models'
-# metrics to DOCS/tests/ and, while a training is parked, both timings.json to PARKED (so a machine
+# metrics to DOCS/tests/ and, while a training is parked, the timings.json files to PARKED (so a machine
 # lost before the part's end trains and tests none of them again). The part's report files wait
 # for its end (report).
 save() {
