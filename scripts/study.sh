@@ -239,7 +239,7 @@ save() {
     fi
   done
   park_timings
-  echo "saved the metrics of $(ls -d $DOCS/tests/*/ $DOCS/ablation/tests/*/ 2>/dev/null | wc -l) tested models to $DOCS"
+  echo "saved the metrics of $(ls -d $DOCS/tests/*/ $DOCS/ablation/tests/*/ ${LONG_DOCS:+$LONG_DOCS/tests/*/} 2>/dev/null | wc -l) tested models to $DOCS"
 }
 unpark() {
   local last run
