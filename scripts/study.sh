@@ -182,7 +182,7 @@ part_humps015() {
     10) $SWEEP --only augment > /dev/null ;;
     11) $SWEEP --only deviant,deviant_charm3r > /dev/null ;;
     12) $ABLATION --only learned,no_relu,sum,charm3r_official > /dev/null ;;
-    13) $LONG --only oracle > /dev/null ;;  # about 1 h 45 min here (7,500 steps)
+    13) $LONG --only oracle > /dev/null ;;  # about 1 h 40 min here (7,500 steps)
     *) echo "no part $1 (1-13)" >&2; exit 2 ;;
   esac
 }

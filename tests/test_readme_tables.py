@@ -11,7 +11,7 @@ RANGE = re.compile(r" \([^()]*\.\.[^()]*\)")  # the seeds' range after a median:
 # README section heading -> the report whose table its "method | AP3D@0.7 ..." table copies
 SECTIONS = {
     "### Results: the height study on the recipe (issue 13)": "docs/results/study/table.md",
-    "### Results: the height study on the 0.15 m humps (issue 13, in progress)":
+    "### Results: the height study on the 0.15 m humps (issue 13)":
         "docs/results/study-humps015/table.md",
 }
 
