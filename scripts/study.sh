@@ -32,33 +32,28 @@ case $NAME in
             export CHARM3R_PRECISION=float32 ;;
   *) echo "no study '$NAME' (recipe, humps015)" >&2; exit 2 ;;
 esac
+RUNS="$OUT $ABL_OUT $LONG_OUT"  # every run folder of the study (the ablations train into OUT/models)
 PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine
 shipped() { echo models/$1-$TAG-s0.pt; }  # shipped METHOD: where part 1's model of METHOD ships
 
 report() {
-  mkdir -p $DOCS
-  for f in results.csv table.md by_height.md ablation.md error_analysis.md mde.png ap3d_50.png \
-           ap3d_70.png ap_by_distance.png ap_by_iou.png qualitative_h30.png; do
-    [ -f $OUT/$f ] && cp $OUT/$f $DOCS/$f
-  done
+  report_files $OUT $DOCS results.csv table.md by_height.md ablation.md error_analysis.md mde.png \
+      ap3d_50.png ap3d_70.png ap_by_distance.png ap_by_iou.png qualitative_h30.png
   # the paper's Table 3 beside ours and the issue's targets, met or not, on the parts done so far
   $BIN/python scripts/study_claims.py --study $STUDY --runs $OUT --out $DOCS/claims.md > /dev/null
-  save_timings $OUT $DOCS
-  if [ -d $ABL_OUT ]; then  # the ablations' own report files
-    mkdir -p $DOCS/ablation
-    for f in results.csv ablation.md; do
-      [ -f $ABL_OUT/$f ] && cp $ABL_OUT/$f $DOCS/ablation/$f
-    done
-    save_timings $ABL_OUT $DOCS/ablation
-  fi
-  if [ -n "$LONG_OUT" ] && [ -d $LONG_OUT ]; then  # part 13's own table
-    mkdir -p $LONG_DOCS
-    for f in results.csv table.md; do
-      [ -f $LONG_OUT/$f ] && cp $LONG_OUT/$f $LONG_DOCS/$f
-    done
-    save_timings $LONG_OUT $LONG_DOCS
-  fi
-  return 0
+  report_files $ABL_OUT $DOCS/ablation results.csv ablation.md  # the ablations' own report files
+  [ -z "$LONG_OUT" ] || report_files $LONG_OUT $LONG_DOCS results.csv table.md  # part 13's table
+}
+# report_files RUN DOCS FILE...: the run's report files that exist and its timings.json into DOCS
+report_files() {
+  local run=$1 docs=$2 f
+  shift 2
+  [ -d $run ] || return 0
+  mkdir -p $docs
+  for f in "$@"; do
+    [ -f $run/$f ] && cp $run/$f $docs/$f
+  done
+  save_timings $run $docs
 }
 
 # save_timings RUN DOCS: the run's timings.json into git, but part 1's testing times as git has them:
@@ -202,7 +197,7 @@ park() {
     exit 1
   done
   rm -rf $PARKED
-  for run in $OUT/models/* $ABL_OUT/models/* ${LONG_OUT:+$LONG_OUT/models/*}; do
+  for run in $(printf "%s/models/* " $RUNS); do
     [ -f $run/last.pt ] && [ ! -f $run/model.pt ] || continue
     rel=${run#runs/}
     mkdir -p $PARKED/$rel
@@ -217,7 +212,7 @@ park() {
 # ABL_OUT's); they hold the parked runs' time so far, which the next machine's training adds to
 park_timings() {
   local rel
-  for rel in ${OUT#runs/} ${ABL_OUT#runs/} ${LONG_OUT#runs/}; do
+  for rel in ${RUNS//runs\//}; do
     [ -d $PARKED ] && [ -f runs/$rel/timings.json ] && mkdir -p $PARKED/$rel && cp runs/$rel/timings.json $PARKED/$rel/
   done
   return 0
@@ -251,7 +246,7 @@ unpark() {
     cp $(dirname "$last")/* $run/
     echo "resuming $run from parked/ (step $(tail -1 $run/log.csv | cut -d, -f2))"
   done
-  for run in ${OUT#runs/} ${ABL_OUT#runs/} ${LONG_OUT#runs/}; do
+  for run in ${RUNS//runs\//}; do
     [ -f $PARKED/$run/timings.json ] && [ ! -f runs/$run/timings.json ] && mkdir -p runs/$run && cp $PARKED/$run/timings.json runs/$run/
   done
   return 0
