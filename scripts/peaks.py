@@ -13,6 +13,7 @@ less the ground truth's (``y2 - y2_gt``), and the rest, ``(v_c - v_c2d) (1 + alp
 centre's and alpha's share, eq. 4) less the same of the ground truth; and it adds the projected 3D
 centre's row error ``v_c - v_c,gt`` and the 2D box's top edge less the ground truth's (``y1 - y1_gt``:
 with the bottom edge's, whether the box is shifted or resized). The two parts' medians need not add up to the total's.
+With ``--parts`` a model without a ground branch (Source) gets the box edges' and the 3D centre's columns too.
 
     .venv/bin/python scripts/peaks.py source_humps=runs/why/source-humps/model.pt \\
         charm3r_humps=runs/why/charm3r-humps/model.pt --data data/study --heights=-27,0,30
@@ -90,11 +91,13 @@ def main() -> None:
                 keep = (det["cls"] == CAR) & (det["score2d"] >= args.min_heatmap)
                 heat += det["score2d"][keep].tolist()
                 conf += (det["score"][keep] / det["score2d"][keep]).tolist()
-                if fused:
+                if fused or args.parts:
                     _ground_rows(s, det, keep, matches, cfg.data.input_wh)
             if matches:
-                row, depth, *parts = np.median(matches, 0)
-                ground = f"{len(matches)} | {row:+.2f} | {depth:+.3f}" + "".join(f" | {m:+.2f}" for m in parts[:len(parts_shown)])
+                med = [f"{m:+.3f}" if k == 1 else f"{m:+.2f}" for k, m in enumerate(np.median(matches, 0))]
+                if not fused:  # no ground branch: only the box's and the 3D centre's rows mean anything
+                    med[0] = med[1] = med[3] = "-"
+                ground = f"{len(matches)} | {med[0]} | {med[1]}" + "".join(f" | {m}" for m in med[2:2 + len(parts_shown)])
             else:
                 ground = "- | - | -" + " | -" * len(parts_shown)
             print(f"| {name} | {h:+d} | {len(heat)} | {np.mean(heat):.3f} | {np.mean(conf):.3f} | {ground} |", flush=True)

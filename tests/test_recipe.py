@@ -236,3 +236,44 @@ def test_ground_box_grad_decides_whether_the_ground_depth_trains_the_box(box_gra
     # the bottom-centre term never reaches the box with alpha_grad: bottom
     bottom = loss_terms(out, b, bottom_weight=1.0)["depth"] - loss_terms(out, b)["depth"]
     assert _grads(bottom, out.size2d)[0].abs().sum() == 0
+
+
+@pytest.mark.parametrize("geo_grad", [True, False])
+def test_geo_box_grad_decides_whether_the_geometric_depth_trains_the_box(geo_grad):
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
+                                       ground_box_grad=False, geo_box_grad=geo_grad))
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    for value in (out.rois.z, out.rois.z_logvar):  # the depth and its log-variance, the two inputs of the depth loss
+        g, = _grads(value.sum(), out.size2d)
+        assert (g.abs().sum() > 0) == geo_grad
+    g, = _grads(out.rois.z.sum(), out.offset2d)  # the box centre never reaches z_geo
+    assert g.abs().sum() == 0
+    # the 3D height still learns from the depth either way
+    assert _grads(out.rois.z.sum(), out.rois.size3d)[0].abs().sum() > 0
+
+
+def test_ground_logvar_row_carries_the_rows_variance_through_lemma_2():
+    torch.manual_seed(0)
+    kw = dict(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom", ground_box_grad=False)
+    m_depth = Detector(config=DetectorConfig(**kw))
+    m_row = Detector(config=DetectorConfig(**kw, ground_logvar="row"))
+    m_row.load_state_dict(m_depth.state_dict())  # the same weights: only the reading of the head differs
+    with torch.no_grad():
+        m_depth.roi.out.bias.uniform_(-0.3, 0.3)
+        m_row.roi.out.bias.copy_(m_depth.roi.out.bias)
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    a = m_depth(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells).rois
+    r = m_row(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells).rois
+    fy = b["K"][boxes[:, 0].long(), 1, 1]
+    H = b["cam_height"][boxes[:, 0].long()]
+    slope = a.z_ground ** 2 / (fy * H)  # |dz / dv_b| of z = f H / (v_b - c_y), by hand
+    torch.testing.assert_close(r.z_ground, a.z_ground)
+    torch.testing.assert_close(torch.exp(r.lv_ground), torch.exp(a.lv_ground) * slope ** 2, rtol=1e-5, atol=0)
+    # a 1 px row error moves the ground depth by the slope: the finite difference f H / (d (d + 1)), d the
+    # row's distance below the horizon, is d / (d + 1) of it, within 20 % for d >= 4 px
+    z1 = b["K"].new_tensor(1.0) * fy * H / (a.v_b + 1.0 - b["K"][boxes[:, 0].long(), 1, 2])
+    torch.testing.assert_close((a.z_ground - z1).abs(), slope, rtol=0.2, atol=0)

@@ -64,6 +64,21 @@ class DetectorConfig:
     the bottom-centre term alone (measured: with it on, the fused loss bends the boxes to fit the
     ground depth and AP2D falls).
 
+    ``geo_box_grad``: the depth loss reaches the predicted 2D box's height through the geometric
+    depth ``z_geo = f h3d / h2d`` and its log-variance (GUP Net's graph, the default). Off (ours),
+    ``h2d`` is detached there and the 2D box learns from its own losses alone. In a fused model the regressed branch is
+    trained toward ``2 z - z_ground``, so with the box in ``z_geo``'s graph the ground branch's
+    errors on the training frames reach the 2D box size, which the ground branch reads its row from.
+
+    ``ground_logvar``: what the ground branch's log-variance head (alpha's, SPEC) predicts. ``depth``:
+    the ground depth's log-variance itself. Its output unit starts at zero as the residual depth's
+    does and, in the ``charm3r`` average, gets the same gradient, so the two stay equal through any
+    training (measured: equal to 1e-7 in every fused model of the humps study) and the ground branch
+    never learns an uncertainty of its own. ``row`` (ours): the bottom-centre row's log-variance
+    (px^2), carried to depth by the delta method as GUP carries the 3D height's through ``z_geo``:
+    ``dz/dv = z^2 / (f H)`` on the level ground, so a pixel weighs more for a far object and a low
+    camera.
+
     ``ground_pitch`` (beyond the paper): the ground depth uses each camera's pitch (the calib's
     ``gd_to_cam`` rotation; SPEC section 3's pitch form) in training, testing and prediction; off,
     every camera is taken as level (Lemma 2, the paper's). The forward passes take the pitch as
@@ -89,11 +104,14 @@ class DetectorConfig:
     alpha_init: str = "labels"
     alpha_grad: str = "depth"
     ground_box_grad: bool = True
+    geo_box_grad: bool = True
+    ground_logvar: str = "depth"
     ground_pitch: bool = False
     roi_rays: str = "uv"
 
     def __post_init__(self):
         check_choice("roi_rays", self.roi_rays, ("uv", "u"))
+        check_choice("ground_logvar", self.ground_logvar, ("depth", "row"))
         check_choice("ses_init", self.ses_init, ("projected", "random"))
         check_choice("alpha_grad", self.alpha_grad, ("depth", "bottom"))
         check_choice("alpha_init", self.alpha_init, ("labels", "zero"))
@@ -254,10 +272,11 @@ class Detector(nn.Module):
         v_c = cv + out["offset3d"][:, 1] * h2d
         dims = self.mean_sizes[cls_idx] + out["size3d"]
         h3d = dims[:, 0].clamp(min=0.1)
-        z_geo = fy * h3d / h2d
+        h2d_geo = h2d if cfg.geo_box_grad else h2d.detach()
+        z_geo = fy * h3d / h2d_geo
         z_res = 1.0 / torch.sigmoid(out["depth"][:, 0]) - 1.0
         # log-variance of z_geo from that of h (delta method), combined with the residual's (GUP)
-        lv_geo = out["h_logvar"][:, 0] + 2 * torch.log(fy / h2d)
+        lv_geo = out["h_logvar"][:, 0] + 2 * torch.log(fy / h2d_geo)
         lv_reg = torch.logaddexp(lv_geo, out["depth_logvar"][:, 0])
         v_c_ground = v_c.detach() if cfg.ground_stop_grad else v_c
         alpha = out["alpha"][:, 0] + self.alpha_prior[cls_idx]
@@ -273,6 +292,8 @@ class Detector(nn.Module):
         mode = depth_mode(cfg.depth_mode)
         z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
         lv_ground = out["alpha_logvar"][:, 0]
+        if cfg.ground_logvar == "row":  # var(z) = (z^2 / (f H))^2 var(v_b); |z|: no ReLU may make it negative
+            lv_ground = lv_ground + 4 * torch.log(z_ground.abs().clamp(min=1e-3)) - 2 * torch.log(fy * roi_cam_height)
         lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_ground)
         return RoiOutputs(box2d=b, offset3d=out["offset3d"], size3d=out["size3d"], dims_hwl=dims, heading=out["heading"],
                           u_c=u_c, v_c=v_c, alpha=alpha, v_b=v_b, v_b_loss=v_b_loss, z_geo=z_geo, z_reg=z_geo + z_res,
