@@ -11,6 +11,7 @@ from charm3r.data.targets import TargetConfig, build_targets
 from charm3r.geometry import Camera, box3d_center, project_points
 from charm3r.model import Detector, DetectorConfig
 from charm3r.model.ground import bottom_centre_v
+from charm3r.model.heads import ROI_LAYOUT
 from charm3r.train.data import alpha_prior_from_labels, label_sizes_from_labels, training_objects
 from charm3r.train.objective import gather_rois, loss_terms
 
@@ -275,5 +276,27 @@ def test_ground_logvar_row_carries_the_rows_variance_through_lemma_2():
     torch.testing.assert_close(torch.exp(r.lv_ground), torch.exp(a.lv_ground) * slope ** 2, rtol=1e-5, atol=0)
     # a 1 px row error moves the ground depth by the slope: the finite difference f H / (d (d + 1)), d the
     # row's distance below the horizon, is d / (d + 1) of it, within 20 % for d >= 4 px
-    z1 = b["K"].new_tensor(1.0) * fy * H / (a.v_b + 1.0 - b["K"][boxes[:, 0].long(), 1, 2])
+    z1 = fy * H / (a.v_b + 1.0 - b["K"][boxes[:, 0].long(), 1, 2])
     torch.testing.assert_close((a.z_ground - z1).abs(), slope, rtol=0.2, atol=0)
+
+
+@pytest.mark.parametrize("reading", ["depth", "row"])
+def test_the_ground_log_variance_learns_apart_from_the_residuals_only_when_read_as_the_rows(reading):
+    # both output units start at zero; read as the ground depth's own log-variance, the average gives
+    # them the same gradient, so no training can tell them apart (the defect ground_logvar: row mends)
+    torch.manual_seed(0)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
+                                       ground_box_grad=False, ground_logvar=reading))
+    b = _batch()
+    boxes, cls, mask, cells = gather_rois(b)
+    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    loss_terms(out, b, bottom_weight=1.0)["depth"].backward()
+    names = list(ROI_LAYOUT)
+    start = {k: sum(ROI_LAYOUT[n] for n in names[:names.index(k)]) for k in ("depth_logvar", "alpha_logvar")}
+    g = m.roi.out.weight.grad
+    g_res, g_ground = g[start["depth_logvar"]], g[start["alpha_logvar"]]
+    rel = float((g_res - g_ground).abs().max() / g_res.abs().max())
+    if reading == "depth":
+        assert rel < 1e-5  # equal but for float32 rounding in logaddexp's backward (measured 1.4e-7)
+    else:
+        assert rel > 0.1

@@ -66,14 +66,15 @@ class DetectorConfig:
 
     ``geo_box_grad``: the depth loss reaches the predicted 2D box's height through the geometric
     depth ``z_geo = f h3d / h2d`` and its log-variance (GUP Net's graph, the default). Off (ours),
-    ``h2d`` is detached there and the 2D box learns from its own losses alone. In a fused model the regressed branch is
-    trained toward ``2 z - z_ground``, so with the box in ``z_geo``'s graph the ground branch's
-    errors on the training frames reach the 2D box size, which the ground branch reads its row from.
+    ``h2d`` is detached there and the 2D box learns from its own losses alone. In a fused model the
+    regressed branch is trained toward ``2 z - z_ground``, so with the box in ``z_geo``'s graph the
+    ground branch's errors on the training frames reach the 2D box's height, which the ground
+    branch reads its row from (measured: the boxes grow at -27 in; README, the humps study).
 
     ``ground_logvar``: what the ground branch's log-variance head (alpha's, SPEC) predicts. ``depth``:
     the ground depth's log-variance itself. Its output unit starts at zero as the residual depth's
     does and, in the ``charm3r`` average, gets the same gradient, so the two stay equal through any
-    training (measured: equal to 1e-7 in every fused model of the humps study) and the ground branch
+    training (measured: equal to 1.4e-7 in every fused model checked; README) and the ground branch
     never learns an uncertainty of its own. ``row`` (ours): the bottom-centre row's log-variance
     (px^2), carried to depth by the delta method as GUP carries the 3D height's through ``z_geo``:
     ``dz/dv = z^2 / (f H)`` on the level ground, so a pixel weighs more for a far object and a low
