@@ -63,12 +63,19 @@ def _ground_rows(sample, det, keep, matches: list, input_wh) -> None:
                         y2 - y2_gt, rest - (v_gt - y2_gt), float(v_c[i]) - v_c_gt, float(box[i, 1]) - float(o.box2d[1])))
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def peak_arguments(description: str, *, data: str) -> argparse.ArgumentParser:
+    """The command line of the scripts that read models' Car peaks (this one, ``sigma_parts.py``):
+    named checkpoints, the dataset (default ``data``), the heights and the heatmap floor."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
-    ap.add_argument("--data", default="data/study")
+    ap.add_argument("--data", default=data)
     ap.add_argument("--heights", default="-27,0,30", help="inches, comma-separated (--heights=-27,0,30)")
     ap.add_argument("--min-heatmap", type=float, default=0.3)
+    return ap
+
+
+def main() -> None:
+    ap = peak_arguments(__doc__.split("\n\n")[0], data="data/study")
     ap.add_argument("--split", default="val", choices=("train", "val"), help="the split to read (default val)")
     ap.add_argument("--every", type=int, default=1, help="every N-th frame of the split (default 1: all)")
     ap.add_argument("--parts", action="store_true",

@@ -13,20 +13,18 @@ split, prints the median of each standard deviation (m) and of ``exp(-sigma)``.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 import torch
 
 from charm3r.data import MultiHeightDataset
-from charm3r.data.kitti import DETECTION_CLASSES
 from charm3r.engine.inference import predict_samples
 from charm3r.errors import ConfigError
 from charm3r.model import detector as detector_module
 from charm3r.study.recipe import parse_named
 from charm3r.train.loop import model_from_checkpoint
+from peaks import CAR, peak_arguments  # scripts/, on the path when run as a script
 
-CAR = DETECTION_CLASSES.index("Car")
+decode_peaks_unwrapped = detector_module.decode_peaks
 COLUMNS = ("sigma", "exp(-sigma)", "sigma_reg", "sigma_geo", "sigma_res", "sigma_ground")
 
 
@@ -35,7 +33,7 @@ def _capture(model, store: list, peaks: list):
     in :data:`COLUMNS`' order less ``exp(-sigma)``, to ``store``, and the peak decoding so that each
     call appends its peaks' ``(heatmap score, class)`` to ``peaks``, in the same order."""
     head = model.forward_head
-    decode = detector_module.decode_peaks
+    decode = decode_peaks_unwrapped
 
     def decode_wrapped(*a, **kw):
         heat, cls, boxes = decode(*a, **kw)
@@ -57,12 +55,7 @@ def _capture(model, store: list, peaks: list):
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("models", nargs="+", metavar="NAME=CHECKPOINT")
-    ap.add_argument("--data", default="data/study-humps015")
-    ap.add_argument("--heights", default="-27,0,30", help="inches, comma-separated (--heights=-27,0,30)")
-    ap.add_argument("--min-heatmap", type=float, default=0.3)
-    args = ap.parse_args()
+    args = peak_arguments(__doc__.split("\n\n")[0], data="data/study-humps015").parse_args()
     print("| model | dH | Car peaks | " + " | ".join(f"median {c}" for c in COLUMNS) + " |\n"
           + "| --- " * (3 + len(COLUMNS)) + "|")
     for name, ckpt in parse_named(args.models):

@@ -168,11 +168,14 @@ def test_learning_curve_and_compare_on_a_tiny_run(small_dataset, tmp_path):
         parse_named([f"a={final}", f"a={final}"])
 
 
-def _fused_outputs(alpha_grad):
+def _fused_outputs(alpha_grad, *, perturb=True, **config):
+    """A small CHARM3R model, a batch and its training outputs; ``perturb``: random ROI output
+    biases (a 3D centre off the 2D box centre: alpha's lever is 0 at initialisation)."""
     torch.manual_seed(0)
-    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad=alpha_grad))
-    with torch.no_grad():  # a 3D centre off the 2D box centre: alpha's lever is 0 at initialisation
-        m.roi.out.bias.uniform_(-0.3, 0.3)
+    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad=alpha_grad, **config))
+    if perturb:
+        with torch.no_grad():
+            m.roi.out.bias.uniform_(-0.3, 0.3)
     b = _batch()
     boxes, cls, mask, cells = gather_rois(b)
     return m, b, m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
@@ -220,14 +223,7 @@ def test_alpha_grad_bottom_needs_the_bottom_term():
 
 @pytest.mark.parametrize("box_grad", [True, False])
 def test_ground_box_grad_decides_whether_the_ground_depth_trains_the_box(box_grad):
-    torch.manual_seed(0)
-    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
-                                       ground_box_grad=box_grad))
-    with torch.no_grad():
-        m.roi.out.bias.uniform_(-0.3, 0.3)
-    b = _batch()
-    boxes, cls, mask, cells = gather_rois(b)
-    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    m, b, out = _fused_outputs("bottom", ground_box_grad=box_grad)
     g_reg, = _grads(out.rois.z_reg.sum(), out.size2d)
     assert g_reg.abs().sum() > 0  # z_geo = f h3d / h2d reaches the box either way
     if box_grad:
@@ -241,12 +237,7 @@ def test_ground_box_grad_decides_whether_the_ground_depth_trains_the_box(box_gra
 
 @pytest.mark.parametrize("geo_grad", [True, False])
 def test_geo_box_grad_decides_whether_the_geometric_depth_trains_the_box(geo_grad):
-    torch.manual_seed(0)
-    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
-                                       ground_box_grad=False, geo_box_grad=geo_grad))
-    b = _batch()
-    boxes, cls, mask, cells = gather_rois(b)
-    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    m, b, out = _fused_outputs("bottom", ground_box_grad=False, geo_box_grad=geo_grad)
     for value in (out.rois.z, out.rois.z_logvar):  # the depth and its log-variance, the two inputs of the depth loss
         g, = _grads(value.sum(), out.size2d)
         assert (g.abs().sum() > 0) == geo_grad
@@ -284,12 +275,7 @@ def test_ground_logvar_row_carries_the_rows_variance_through_lemma_2():
 def test_the_ground_log_variance_learns_apart_from_the_residuals_only_when_read_as_the_rows(reading):
     # both output units start at zero; read as the ground depth's own log-variance, the average gives
     # them the same gradient, so no training can tell them apart (the defect ground_logvar: row mends)
-    torch.manual_seed(0)
-    m = Detector(config=DetectorConfig(depth_mode="charm3r", neck_channels=16, alpha_grad="bottom",
-                                       ground_box_grad=False, ground_logvar=reading))
-    b = _batch()
-    boxes, cls, mask, cells = gather_rois(b)
-    out = m(b["image"], boxes, cls, b["K"], b["cam_height"], roi_cells=cells)
+    m, b, out = _fused_outputs("bottom", perturb=False, ground_box_grad=False, ground_logvar=reading)
     loss_terms(out, b, bottom_weight=1.0)["depth"].backward()
     names = list(ROI_LAYOUT)
     start = {k: sum(ROI_LAYOUT[n] for n in names[:names.index(k)]) for k in ("depth_logvar", "alpha_logvar")}
