@@ -2,7 +2,9 @@
 # Issue 13: a height study in parts. `scripts/study.sh` is the study on the recipe
 # (configs/studies/recipe.yaml, into runs/study); `scripts/study.sh --study humps015 ...` the one on
 # the 0.15 m humps at 6 epochs (configs/studies/humps015.yaml, into runs/study-humps015, its report
-# in docs/results/study-humps015/). The README's sections on each list the parts and how long each
+# in docs/results/study-humps015/); `--study humps015-row` that one with the ground branch's own
+# uncertainty (configs/studies/humps015-row.yaml, runs/study-humps015-row, docs/results/study-humps015-row/,
+# the regressed-depth models reused from humps015). The README's sections on each list the parts and how long each
 # took. Every step is resumable: run it again after an interruption and it goes on where it stopped
 # (finished parts are skipped in seconds). After each part the report files are copied to DOCS
 # (docs/results/study/), with each tested model's metrics.json under DOCS/tests/ (DOCS/ablation/tests/
@@ -14,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=.venv/bin
 NAME=recipe
-if [ "${1:-}" = --study ]; then NAME=${2:?--study needs a name: recipe or humps015}; shift 2; fi
+if [ "${1:-}" = --study ]; then NAME=${2:?--study needs a name: recipe, humps015 or humps015-row}; shift 2; fi
 case $NAME in
   # STUDY, its ablations' study file, the run folders, the report folder, where unfinished trainings
   # are parked for git, and the name part 1's models ship under (models/<method>-<TAG>-s0.pt)
@@ -30,11 +32,33 @@ case $NAME in
             # parts 1 to 11 trained on machines without bfloat16 kernels: the rest stays in float32
             # on machines that have them (a resumed run keeps its checkpoint's precision anyway)
             export CHARM3R_PRECISION=float32 ;;
-  *) echo "no study '$NAME' (recipe, humps015)" >&2; exit 2 ;;
+  # the humps with the ground branch's own uncertainty (model.ground_logvar: row): only the models
+  # that read the ground branch train; the regressed-depth ones are humps015's (REUSE_DOCS: their
+  # metrics, restored into OUT and not saved again; Source's seed 0 ships as humps015's)
+  humps015-row) STUDY=configs/studies/humps015-row.yaml; ABL_STUDY=configs/studies/humps015-row-ablation.yaml
+            OUT=runs/study-humps015-row; ABL_OUT=runs/study-humps015-row-ablation
+            DOCS=docs/results/study-humps015-row; PARKED=parked-humps015-row; TAG=humps015row; NPARTS=8
+            SOURCE_TAG=humps015; LONG_STUDY=; LONG_OUT=; LONG_DOCS=
+            REUSE_DOCS=docs/results/study-humps015; REUSE_METHODS="source oracle plucker augment unidrive unidrive_pp deviant"
+            export CHARM3R_PRECISION=float32 ;;
+  *) echo "no study '$NAME' (recipe, humps015, humps015-row)" >&2; exit 2 ;;
 esac
+SOURCE_TAG=${SOURCE_TAG:-$TAG}; REUSE_DOCS=${REUSE_DOCS:-}; REUSE_METHODS=${REUSE_METHODS:-}
+# the tested models of REUSE_DOCS/tests whose method is one of REUSE_METHODS
+reused() {
+  local d m
+  [ -n "$REUSE_DOCS" ] || return 0
+  for d in $REUSE_DOCS/tests/*/; do
+    m=$(basename $d)
+    [[ " $REUSE_METHODS " == *" ${m%-s[0-9]*} "* ]] && echo $m
+  done
+  return 0
+}
 RUNS="$OUT $ABL_OUT $LONG_OUT"  # every run folder of the study (the ablations train into OUT/models)
 PART1="source-s0 charm3r-s0"  # part 1's models: shipped in models/, tested again on every new machine
-shipped() { echo models/$1-$TAG-s0.pt; }  # shipped METHOD: where part 1's model of METHOD ships
+shipped() {  # shipped METHOD: where part 1's model of METHOD ships
+  if [ $1 = source ]; then echo models/$1-$SOURCE_TAG-s0.pt; else echo models/$1-$TAG-s0.pt; fi
+}
 
 report() {
   report_files $OUT $DOCS results.csv table.md by_height.md ablation.md error_analysis.md mde.png \
@@ -78,7 +102,7 @@ PY
 . scripts/copy_metrics.sh
 
 save_metrics() {  # the tested models' metrics.json into git, but part 1's (restored from models/)
-  copy_metrics $OUT $DOCS save $PART1
+  copy_metrics $OUT $DOCS save $PART1 $(reused)
   copy_metrics $ABL_OUT $DOCS/ablation save $PART1
   [ -z "$LONG_OUT" ] || copy_metrics $LONG_OUT $LONG_DOCS save
 }
@@ -92,6 +116,10 @@ restore() {
     fi
   done
   copy_metrics $DOCS $OUT restore
+  for m in $(reused); do  # another study's models that this one trains the same way
+    mkdir -p $OUT/tests/$m
+    cp -rn $REUSE_DOCS/tests/$m/. $OUT/tests/$m/
+  done
   copy_metrics $DOCS/ablation $ABL_OUT restore
   restore_timings $OUT $DOCS
   restore_timings $ABL_OUT $DOCS/ablation
@@ -130,7 +158,7 @@ LONG="$BIN/charm3r sweep $LONG_STUDY --out $LONG_OUT --quiet"
 DATA=$($BIN/python -c "import sys, yaml; print(yaml.safe_load(open(sys.argv[1]))['data'])" $STUDY)
 
 part() {
-  part_$NAME "$1"
+  part_${NAME//-/_} "$1"
   report
   save_metrics
   echo "part $1 done: $(date)"
@@ -179,6 +207,24 @@ part_humps015() {
     12) $ABLATION --only learned,no_relu,sum,charm3r_official > /dev/null ;;
     13) $LONG --only oracle > /dev/null ;;  # about 1 h 40 min here (7,500 steps)
     *) echo "no part $1 (1-13)" >&2; exit 2 ;;
+  esac
+}
+
+# the humps with the ground branch's own uncertainty: a training takes about 45 min here (float32)
+part_humps015_row() {
+  case $1 in
+    1) $SWEEP --only source,charm3r --seeds 0 > /dev/null
+       ship charm3r "CHARM3R with the ground branch's own uncertainty, rendered street scenes with 0.15 m humps, seed 0" ;;
+    2) $SWEEP --only ground --seeds 0 > /dev/null
+       $ABLATION --only source,ground,offline_merge,charm3r > /dev/null ;;
+    3) $SWEEP --only charm3r --seeds 1 > /dev/null ;;
+    4) $SWEEP --only charm3r,ground --seeds 2 > /dev/null ;;
+    5) $SWEEP --only ground --seeds 1 > /dev/null
+       $SWEEP --only charm3r_aux > /dev/null ;;
+    6) $SWEEP --only deviant_charm3r > /dev/null ;;  # longer than a session: parked between them
+    7) $ABLATION --only learned,no_relu > /dev/null ;;
+    8) $ABLATION --only sum,charm3r_official > /dev/null ;;
+    *) echo "no part $1 (1-8)" >&2; exit 2 ;;
   esac
 }
 

@@ -14,7 +14,8 @@ from charm3r.eval.metrics import depth_errors
 MODELS = Path(__file__).resolve().parents[1] / "models"
 SHIPPED = ("source-humps015-s0", "charm3r-humps015-s0")  # configs/studies/humps015.yaml's, run below
 # every file of models/, each with its card: the humps study's and the recipe study's (models/*-cpu-*)
-CARDED = SHIPPED + ("source-cpu-s0", "charm3r-cpu-s0", "ground-cpu-s0", "ground-cpu-s1", "ground-cpu-s2")
+CARDED = SHIPPED + ("charm3r-humps015row-s0", "source-cpu-s0", "charm3r-cpu-s0", "ground-cpu-s0", "ground-cpu-s1",
+                     "ground-cpu-s2")
 HEIGHTS = (0, 30)
 
 

@@ -196,6 +196,15 @@ def test_killed_sweep_resumes_to_the_same_results(small_dataset, tmp_path, monke
     changed.write_text(study.read_text().replace("optim.epochs=1", "optim.epochs=2"))
     with pytest.raises(ConfigError, match=r"source-s0/model.pt was trained with other settings.*optim.epochs"):
         run_sweep(changed, tmp_path / "a", device="cpu", progress=False)
+    # ...while a setting that cannot reach a model leaves it reusable: the ground branch's
+    # log-variance, for Source (its depth and loss never read it), but not for CHARM3R
+    row = tmp_path / "row.yaml"
+    row.write_text(study.read_text() + "  - model.ground_logvar=row\n")
+    monkeypatch.setattr(train_pkg, "train", no_training)
+    r = run_sweep(row, tmp_path / "r", models_dir=a / "models", device="cpu", progress=False, only=["source"])
+    assert list(csv.DictReader(open(r / "results.csv"))) == [x for x in rows if x["method"] == "source"]
+    with pytest.raises(ConfigError, match=r"charm3r-s0/model.pt was trained with other settings.*ground_logvar"):
+        run_sweep(row, tmp_path / "r", models_dir=a / "models", device="cpu", progress=False, only=["charm3r"])
 
 
 def test_table_takes_the_median_over_seeds():

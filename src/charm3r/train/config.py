@@ -158,6 +158,21 @@ class Config:
             raise ValueError("model.alpha_grad: bottom trains alpha from the bottom-centre term only; "
                              "set loss.bottom_weight > 0")
 
+    def inert_settings(self) -> set[str]:
+        """The ``section.key`` settings that change nothing this config trains or predicts, given the
+        rest of it: ``model.ground_logvar`` where the depth and its log-variance ignore the ground
+        branch (``regress``) and no branch loss reads it (``loss.branch_weight: 0``). A study that
+        sets one for every method may reuse the models it cannot reach.
+
+        >>> sorted(Config(model=DetectorConfig(depth_mode="regress")).inert_settings())
+        ['model.ground_logvar']
+        >>> Config().inert_settings()  # the default depth mode, charm3r, reads the ground branch
+        set()
+        """
+        if self.model.depth_mode == "regress" and self.loss.branch_weight == 0:
+            return {"model.ground_logvar"}
+        return set()
+
     def to_dict(self) -> dict:
         def plain(v):
             if isinstance(v, tuple):
