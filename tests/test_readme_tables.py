@@ -13,6 +13,8 @@ SECTIONS = {
     "### Results: the height study on the recipe (issue 13)": "docs/results/study/table.md",
     "### Results: the height study on the 0.15 m humps (issue 13)":
         "docs/results/study-humps015/table.md",
+    "### Results: the humps study with the ground branch's own uncertainty (issue 13)":
+        "docs/results/study-humps015-row/table.md",
 }
 
 
