@@ -116,10 +116,9 @@ restore() {
     fi
   done
   copy_metrics $DOCS $OUT restore
-  for m in $(reused); do  # another study's models that this one trains the same way
-    mkdir -p $OUT/tests/$m
-    cp -rn $REUSE_DOCS/tests/$m/. $OUT/tests/$m/
-  done
+  # another study's models that this one trains the same way
+  m=$(reused)
+  [ -z "$m" ] || copy_metrics $REUSE_DOCS $OUT restore $m
   copy_metrics $DOCS/ablation $ABL_OUT restore
   restore_timings $OUT $DOCS
   restore_timings $ABL_OUT $DOCS/ablation

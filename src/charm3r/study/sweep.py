@@ -396,7 +396,7 @@ def _ready_model(m: Model, study: Study, out: Path, trained: Path, h_src, *, ste
     from ..train.loop import config_differences, load_checkpoint
 
     loaded = load_checkpoint(ckpt)
-    diff = [d for d in config_differences(loaded["config"], cfg, source=str(ckpt)) if d not in cfg.inert_settings()]
+    diff = config_differences(loaded["config"], cfg, source=str(ckpt))
     if diff:
         raise ConfigError(f"{ckpt} was trained with other settings than {study.source} now gives "
                           f"({', '.join(diff)}); delete that model folder or choose another --out")

@@ -174,9 +174,12 @@ def load_checkpoint(path) -> dict:
 
 def config_differences(saved: dict, cfg: Config, *, source: str) -> list[str]:
     """The ``section.key`` names where a checkpoint's saved config and ``cfg`` differ (the saved one
-    validated first, so that keys added since it was written take their defaults)."""
+    validated first, so that keys added since it was written take their defaults), but for those that
+    cannot reach what ``cfg`` trains or predicts (:meth:`Config.inert_settings`)."""
     old, new = config_from_dict(saved, source=source).to_dict(), cfg.to_dict()
-    return [f"{s}.{k}" for s in new for k in new[s] if old.get(s, {}).get(k) != new[s][k]]
+    inert = cfg.inert_settings()
+    return [f"{s}.{k}" for s in new for k in new[s]
+            if old.get(s, {}).get(k) != new[s][k] and f"{s}.{k}" not in inert]
 
 
 def model_from_checkpoint(path, device="cpu", *, loaded: dict | None = None) -> tuple[Detector, Config]:
