@@ -88,6 +88,23 @@ def test_sum_mode_and_other_fusions():
         fuse_depth("average", z_geo=zgeo, z_res=zres, z_ground=zg)
 
 
+def test_precision_fusion_weights_each_branch_by_the_others_variance():
+    from charm3r.model.ground import depth_mode
+
+    zg, zgeo, zres = torch.tensor(10.0), torch.tensor(8.0), torch.tensor(3.0)  # z_reg 11
+    lv_reg, lv_ground = torch.log(torch.tensor(1.0)), torch.log(torch.tensor(4.0))  # variances 1 and 4 m^2
+    # by hand: weights 4 / 5 and 1 / 5, the variance 1 / (1 / 1 + 1 / 4) = 0.8
+    z = fuse_depth("precision", z_geo=zgeo, z_res=zres, z_ground=zg, lv_reg=lv_reg, lv_ground=lv_ground)
+    assert float(z) == pytest.approx(0.8 * 11 + 0.2 * 10)
+    lv = depth_mode("precision").logvar(None, None, lv_reg, lv_ground)
+    assert float(torch.exp(lv)) == pytest.approx(0.8)
+    # equal variances: the paper's average, at half the variance of one branch
+    same = fuse_depth("precision", z_geo=zgeo, z_res=zres, z_ground=zg, lv_reg=lv_ground, lv_ground=lv_ground)
+    assert float(same) == pytest.approx(float(fuse_depth("charm3r", z_geo=zgeo, z_res=zres, z_ground=zg)))
+    with pytest.raises(ValueError, match="needs lv_reg and lv_ground"):
+        fuse_depth("precision", z_geo=zgeo, z_res=zres, z_ground=zg)
+
+
 def test_relu_off_handles_negative_denominator_without_nan():
     v_b = torch.tensor([60.0, 80.0, 80.0001, 200.0], dtype=torch.float64, requires_grad=True)  # above, at, below horizon
     z_on = ground_depth(v_b, 353.9, 80.0, 1.5, relu=True, far_depth_m=200.0)

@@ -34,7 +34,7 @@ def test_detector_contract(backbone, mode):
     g = m.roi.out.weight.grad
     alpha_row = list(ROI_LAYOUT).index("alpha")
     start = sum(list(ROI_LAYOUT.values())[:alpha_row])
-    if mode in ("charm3r", "charm3r_official", "learned", "ground"):
+    if mode in ("charm3r", "charm3r_official", "learned", "ground", "precision"):
         assert g[start].abs().sum() > 0  # gradients reach the alpha head
     else:
         assert g[start].abs().sum() == 0

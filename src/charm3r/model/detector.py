@@ -291,10 +291,10 @@ class Detector(nn.Module):
         z_ground = ground_depth(v_b, fy, cy, roi_cam_height, relu=cfg.ground_relu, far_depth_m=cfg.far_depth_m,
                                 pitch_rad=roi_pitch)
         mode = depth_mode(cfg.depth_mode)
-        z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]))
         lv_ground = out["alpha_logvar"][:, 0]
         if cfg.ground_logvar == "row":  # var(z) = (z^2 / (f H))^2 var(v_b); |z|: no ReLU may make it negative
             lv_ground = lv_ground + 4 * torch.log(z_ground.abs().clamp(min=1e-3)) - 2 * torch.log(fy * roi_cam_height)
+        z = mode.depth(z_geo, z_res, z_ground, torch.sigmoid(out["lam"][:, 0]), lv_reg, lv_ground)
         lv = mode.logvar(lv_geo, out["depth_logvar"][:, 0], lv_reg, lv_ground)
         return RoiOutputs(box2d=b, offset3d=out["offset3d"], size3d=out["size3d"], dims_hwl=dims, heading=out["heading"],
                           u_c=u_c, v_c=v_c, alpha=alpha, v_b=v_b, v_b_loss=v_b_loss, z_geo=z_geo, z_reg=z_geo + z_res,
