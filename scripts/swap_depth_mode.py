@@ -13,28 +13,27 @@ from __future__ import annotations
 
 import argparse
 import copy
-import io
 from pathlib import Path
 
-import torch
-
-from charm3r._io import atomic_write_bytes
 from charm3r.errors import ConfigError
 from charm3r.model.ground import DEPTH_MODE_TABLE, FUSED_DEPTH_MODES
-from charm3r.train.loop import load_checkpoint, model_from_checkpoint
+from charm3r.train.config import config_from_dict
+from charm3r.train.loop import _save, load_checkpoint, model_from_checkpoint
 
 
 def swapped(path: Path, mode: str) -> dict:
     """``path``'s checkpoint with ``model.depth_mode`` set to ``mode``; the two modes must both fuse a
     regressed and a ground branch, so that every weight means the same."""
     ckpt = load_checkpoint(path)
-    _, cfg = model_from_checkpoint(path, loaded=ckpt)  # validated: a diverged or foreign file stops here
-    if cfg.model.depth_mode not in FUSED_DEPTH_MODES or mode not in FUSED_DEPTH_MODES:
-        raise ConfigError(f"{path}: depth mode {cfg.model.depth_mode!r} to {mode!r}: both must fuse the two "
+    old = config_from_dict(ckpt["config"], source=str(path)).model.depth_mode
+    if old not in FUSED_DEPTH_MODES or mode not in FUSED_DEPTH_MODES:
+        raise ConfigError(f"{path}: depth mode {old!r} to {mode!r}: both must fuse the two "
                           f"branches ({', '.join(FUSED_DEPTH_MODES)})")
     config = copy.deepcopy(ckpt["config"])
     config.setdefault("model", {})["depth_mode"] = mode
-    return ckpt | {"config": config}
+    doc = ckpt | {"config": config}
+    model_from_checkpoint(path, loaded=doc)  # the copy loads as the mode it names; a diverged file stops here
+    return doc
 
 
 def main(argv=None) -> None:
@@ -44,11 +43,8 @@ def main(argv=None) -> None:
     ap.add_argument("--out", required=True, type=Path)
     args = ap.parse_args(argv)
     doc = swapped(args.checkpoint, args.mode)
-    model_from_checkpoint(args.checkpoint, loaded=doc)  # the copy loads as the mode it names
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    torch.save(doc, buf)
-    atomic_write_bytes(args.out, buf.getvalue())
+    _save(args.out, doc)
     print(f"{args.out}: {args.checkpoint} with model.depth_mode {args.mode}")
 
 
